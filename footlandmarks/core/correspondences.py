@@ -1,0 +1,125 @@
+"""Closest-point correspondences for non-rigid ICP, and the robust variants ours uses.
+
+All of them reduce to one data term, sum_i rho_i |v'_i - c_i|^2: a target
+position c_i and a weight rho_i per fitted template point, which is what the
+node-wise Procrustes solver can take in closed form.
+
+* paper: c_i = the closest target point, rho_i = 1.
+* ours:
+  - point-to-plane: c_i is moved onto the target's tangent plane at the
+    closest point (c = v' + (n n^T + lam (I - n n^T)) (x - v')), so the fit can
+    slide along the surface instead of being pinned to the nearest sample of a
+    noisy, sparse scan;
+  - both directions: every target point also pulls its closest template point
+    (a toe tip the template is short of is otherwise never reached);
+  - robust weights: Welsch weights exp(-d^2 / 2 nu^2) with nu annealed, and
+    rejection of pairs too far away or whose normals disagree, so outliers and
+    missing regions pull no point off.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import point_cloud_normals, vertex_normals
+
+
+@dataclass
+class TargetSurface:
+    """A target scan prepared for closest-point queries (normalised frame)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    oriented: bool          # mesh normals are oriented; point-cloud normals only up to sign
+    tree: cKDTree
+    spacing: float          # median distance to the nearest other point
+
+    @staticmethod
+    def build(points: np.ndarray, faces: np.ndarray | None = None) -> "TargetSurface":
+        tree = cKDTree(points)
+        if faces is not None and len(faces):
+            normals, oriented = vertex_normals(points, faces), True
+        else:
+            normals, oriented = point_cloud_normals(points, tree=tree), False
+        d, _ = tree.query(points, k=2)
+        return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])))
+
+
+@dataclass
+class Matching:
+    """How correspondences are formed in one ICP iteration."""
+
+    tangential: float = 1.0       # 1 = point-to-point (paper); 0 = pure point-to-plane
+    reverse: float = 0.0          # weight of target -> template pairs (0 = paper)
+    nu: float | None = None       # Welsch scale in the normalised frame; None = no robust weights
+    max_distance: float | None = None
+    max_angle_deg: float | None = None
+
+
+def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface, m: Matching,
+                    tree_d: cKDTree | None = None):
+    """Targets c (n, 3) and weights rho (n,) for the deformed template points Vd.
+
+    Nd: unit normals of the deformed template points (needed for the angle test
+    and point-to-plane in the reverse direction); may be None.
+    Returns (c, rho, stats) where stats holds the forward distances.
+    """
+    n = len(Vd)
+    d, j = target.tree.query(Vd)
+    x = target.points[j]
+    rho = np.ones(n)
+    if m.nu is not None:
+        rho *= np.exp(-(d * d) / (2.0 * m.nu * m.nu))
+    if m.max_distance is not None:
+        rho[d > m.max_distance] = 0.0
+    if m.max_angle_deg is not None and Nd is not None:
+        cos = np.einsum("ij,ij->i", Nd, target.normals[j])
+        if not target.oriented:
+            cos = np.abs(cos)
+        rho[cos < np.cos(np.radians(m.max_angle_deg))] = 0.0
+    c = _to_plane(Vd, x, target.normals[j], m.tangential)
+    if m.reverse > 0:
+        c, rho = _add_reverse(Vd, Nd, c, rho, target, m, tree_d)
+    return c, rho, d
+
+
+def _to_plane(v, x, nrm, lam):
+    """v + (n n^T + lam (I - n n^T)) (x - v)."""
+    if lam >= 1.0:
+        return x.copy()
+    r = x - v
+    rn = np.einsum("ij,ij->i", r, nrm)[:, None] * nrm
+    return v + rn + lam * (r - rn)
+
+
+def _add_reverse(Vd, Nd, c, rho, target, m, tree_d):
+    """Fold the target->template pairs into each template point's (c, rho).
+
+    sum over pairs of rho|v - x|^2 equals (sum rho) |v - weighted mean x|^2 + const,
+    so any number of pairs per template point stays one weighted target.
+    """
+    tree_d = tree_d or cKDTree(Vd)
+    d, i = tree_d.query(target.points)
+    wr = np.full(len(i), m.reverse)
+    if m.nu is not None:
+        wr *= np.exp(-(d * d) / (2.0 * m.nu * m.nu))
+    if m.max_distance is not None:
+        wr[d > m.max_distance] = 0.0
+    if m.max_angle_deg is not None and Nd is not None:
+        cos = np.einsum("ij,ij->i", Nd[i], target.normals)
+        if not target.oriented:
+            cos = np.abs(cos)
+        wr[cos < np.cos(np.radians(m.max_angle_deg))] = 0.0
+    xr = target.points
+    if Nd is not None and m.tangential < 1.0:
+        xr = _to_plane(Vd[i], xr, Nd[i], m.tangential)
+    n = len(Vd)
+    wsum = np.bincount(i, weights=wr, minlength=n)
+    xsum = np.stack([np.bincount(i, weights=wr * xr[:, a], minlength=n) for a in range(3)], axis=1)
+    total = rho + wsum
+    out = c.copy()
+    ok = total > 0
+    out[ok] = (rho[ok, None] * c[ok] + xsum[ok]) / total[ok, None]
+    return out, total

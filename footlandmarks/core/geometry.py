@@ -1,0 +1,193 @@
+"""Small geometric building blocks shared by the registration stages."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """x -> s * R @ x + t, applied to row vectors as s * X @ R.T + t."""
+
+    s: float
+    R: np.ndarray
+    t: np.ndarray
+
+    @staticmethod
+    def identity() -> "Similarity":
+        return Similarity(1.0, np.eye(3), np.zeros(3))
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        return self.s * (np.asarray(X, float) @ self.R.T) + self.t
+
+    def apply_vectors(self, N: np.ndarray) -> np.ndarray:
+        """Rotate directions (normals); a reflection (det R < 0) is applied as well."""
+        return np.asarray(N, float) @ self.R.T
+
+    def compose(self, inner: "Similarity") -> "Similarity":
+        """self after inner: x -> self(inner(x))."""
+        return Similarity(self.s * inner.s, self.R @ inner.R, self.s * (self.R @ inner.t) + self.t)
+
+    def inverse(self) -> "Similarity":
+        Ri = self.R.T
+        return Similarity(1.0 / self.s, Ri, -(Ri @ self.t) / self.s)
+
+    def matrix(self) -> np.ndarray:
+        M = np.eye(4)
+        M[:3, :3] = self.s * self.R
+        M[:3, 3] = self.t
+        return M
+
+
+def normalizing_similarity(X: np.ndarray) -> Similarity:
+    """Centre at the centroid and scale to unit bounding-box diagonal.
+
+    The whole registration runs in this frame, so alpha, sigma and distance
+    thresholds mean the same for metres and millimetres.
+    """
+    c = X.mean(axis=0)
+    diag = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    return Similarity(1.0 / diag, np.eye(3), -c / diag)
+
+
+def pca_frame(X: np.ndarray):
+    """Centroid and principal axes (columns, by decreasing variance, right-handed)."""
+    c = X.mean(axis=0)
+    C = np.cov((X - c).T)
+    evals, evecs = np.linalg.eigh(C)
+    order = np.argsort(evals)[::-1]
+    E = evecs[:, order]
+    if np.linalg.det(E) < 0:
+        E[:, 2] *= -1
+    return c, E, evals[order]
+
+
+def farthest_point_sampling(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of k points spread evenly over X (greedy farthest-point order)."""
+    n = len(X)
+    k = min(k, n)
+    idx = np.empty(k, dtype=np.int64)
+    idx[0] = int(rng.integers(n))
+    d = np.sum((X - X[idx[0]]) ** 2, axis=1)
+    for i in range(1, k):
+        idx[i] = int(np.argmax(d))
+        np.minimum(d, np.sum((X - X[idx[i]]) ** 2, axis=1), out=d)
+    return idx
+
+
+def subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """k random distinct indices out of n (all of them, sorted, when k >= n)."""
+    if k >= n:
+        return np.arange(n)
+    return np.sort(rng.choice(n, size=k, replace=False))
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals of a triangle mesh (unit length; zero where undefined)."""
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = np.zeros_like(V)
+    for c in range(3):
+        np.add.at(N, F[:, c], fn)
+    return _unit(N)
+
+
+def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
+    """Unoriented normals from the smallest principal axis of each point's k neighbours.
+
+    Orientation is made consistent with the outward direction from the centroid,
+    which is right on most of a foot and only matters for the facing test
+    (that test uses |cos| for point clouds anyway).
+    """
+    tree = tree or cKDTree(X)
+    k = min(k, len(X))
+    _, nb = tree.query(X, k=k)
+    P = X[nb] - X[nb].mean(axis=1, keepdims=True)
+    C = np.einsum("nki,nkj->nij", P, P)
+    _, evecs = np.linalg.eigh(C)
+    N = evecs[:, :, 0]
+    flip = np.einsum("ij,ij->i", N, X - X.mean(axis=0)) < 0
+    N[flip] *= -1
+    return _unit(N)
+
+
+def _unit(N: np.ndarray) -> np.ndarray:
+    L = np.linalg.norm(N, axis=1, keepdims=True)
+    return np.divide(N, L, out=np.zeros_like(N), where=L > 0)
+
+
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation matrix."""
+    a = np.asarray(axis, float)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def closest_points_on_mesh(V: np.ndarray, F: np.ndarray, P: np.ndarray, tree: cKDTree | None = None,
+                           k_candidates: int = 8):
+    """Closest point on a triangle mesh to each query point (approximate candidate set).
+
+    Candidates are the faces around the k nearest vertices, which is exact for
+    points near the surface (the only use here: snapping landmarks).
+    Returns (closest points, distances).
+    """
+    tree = tree or cKDTree(V)
+    k = min(k_candidates, len(V))
+    _, nb = tree.query(P, k=k)
+    nb = np.atleast_2d(nb)
+    # vertex -> faces incidence as CSR
+    order = np.argsort(F.ravel(), kind="stable")
+    face_of = order // 3
+    counts = np.bincount(F.ravel(), minlength=len(V))
+    start = np.concatenate([[0], np.cumsum(counts)])
+    best = np.empty_like(P)
+    bestd = np.full(len(P), np.inf)
+    for i, p in enumerate(P):
+        faces = np.unique(np.concatenate([face_of[start[v]:start[v + 1]] for v in nb[i]]))
+        if len(faces) == 0:
+            best[i] = V[nb[i][0]]
+            bestd[i] = np.linalg.norm(p - best[i])
+            continue
+        q = closest_point_triangles(p, V[F[faces, 0]], V[F[faces, 1]], V[F[faces, 2]])
+        d = np.linalg.norm(q - p, axis=1)
+        j = int(np.argmin(d))
+        best[i], bestd[i] = q[j], d[j]
+    return best, bestd
+
+
+def closest_point_triangles(p, A, B, C):
+    """Closest point to p on each triangle (A[i], B[i], C[i]); Ericson's region test, vectorised."""
+    ab, ac, ap = B - A, C - A, p - A
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - B
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - C
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    denom = np.where(np.abs(denom) < 1e-300, 1e-300, denom)
+    v = vb / denom
+    w = vc / denom
+    out = A + ab * v[:, None] + ac * w[:, None]  # interior
+    # edges and vertices (later assignments take precedence in region order)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        out[m] = (B + (C - B) * t[:, None])[m]
+        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        t = d2 / (d2 - d6)
+        out[m] = (A + ac * t[:, None])[m]
+        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        t = d1 / (d1 - d3)
+        out[m] = (A + ab * t[:, None])[m]
+    m = (d6 >= 0) & (d5 <= d6)
+    out[m] = C[m]
+    m = (d3 >= 0) & (d4 <= d3)
+    out[m] = B[m]
+    m = (d1 <= 0) & (d2 <= 0)
+    out[m] = A[m]
+    return out

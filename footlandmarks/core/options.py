@@ -1,0 +1,92 @@
+"""One options object for the whole pipeline, with the paper's settings one call away.
+
+The operator, the batch CLI and the bench all build an ``Options`` and pass it
+to ``predict_landmarks``; a new setting is added here once.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class Options:
+    # --- deformation graph (the paper: 500 nodes, k = 10, random sampling)
+    n_nodes: int = 500
+    k: int = 10                       # nodes blended per vertex / landmark
+    graph_neighbors: int = 10         # smoothness neighbours per node
+    node_sampling: str = "fps"        # "fps" (ours) or "random" (paper)
+    # --- energy and solver (the paper: alpha = 2000, node-wise closed form)
+    alpha: float = 2000.0             # final data weight; normalised frame, so unit-independent
+    stiffness_schedule: tuple = (0.001, 0.0025, 0.01, 0.05, 0.25, 1.0)
+                                      # alpha multipliers, stiff to soft ((1.0,) = paper)
+    iterations: int = 8               # ICP iterations per stiffness stage
+    solver: str = "hybrid"            # "hybrid" (sweeps + exact global translations) or "nodewise" (paper)
+    tol: float = 2e-4                 # a stage stops when no point moved more than this in an
+                                      # iteration (units of the scan's bounding-box diagonal)
+    max_fit_points: int | None = 3000  # template points in the data term (None = all: paper)
+    # --- correspondences (the paper: closest point, point-to-point)
+    tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
+    reverse: float = 1.0              # weight of scan -> template pairs (0 = paper)
+    # --- initial alignment
+    affine: bool = True               # affine CPD after the rigid CPD (ours)
+    cpd_w: float = 0.1                # CPD outlier weight
+    n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
+    # --- output
+    snap_landmarks: bool = False      # project each landmark onto the scan surface
+    seed: int = 0
+
+    @staticmethod
+    def paper(**overrides) -> "Options":
+        """The method as published: random nodes, one stiffness, closest points, node-wise solver."""
+        base = Options(node_sampling="random", stiffness_schedule=(1.0,), iterations=30,
+                       solver="nodewise", max_fit_points=None, tangential=1.0, reverse=0.0,
+                       affine=False, snap_landmarks=False)
+        return replace(base, **overrides)
+
+    @staticmethod
+    def preset(name: str, **overrides) -> "Options":
+        if name == "ours":
+            return replace(Options(), **overrides)
+        if name == "paper":
+            return Options.paper(**overrides)
+        raise ValueError(f"unknown preset {name!r}; use 'ours' or 'paper'")
+
+    def replace(self, **changes) -> "Options":
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def validate(self) -> "Options":
+        from .errors import InputError
+        problems = []
+        if self.n_nodes < 4:
+            problems.append("n_nodes must be at least 4")
+        if self.k < 1:
+            problems.append("k must be at least 1")
+        if self.graph_neighbors < 1:
+            problems.append("graph_neighbors must be at least 1")
+        if self.node_sampling not in ("fps", "random"):
+            problems.append("node_sampling must be 'fps' or 'random'")
+        if self.solver not in ("hybrid", "nodewise"):
+            problems.append("solver must be 'hybrid' or 'nodewise'")
+        if not self.alpha > 0:
+            problems.append("alpha must be positive")
+        if not self.stiffness_schedule or any(not a > 0 for a in self.stiffness_schedule):
+            problems.append("stiffness_schedule must be a non-empty list of positive factors")
+        if self.iterations < 1:
+            problems.append("iterations must be at least 1")
+        if not 0.0 <= self.tangential <= 1.0:
+            problems.append("tangential must be within [0, 1]")
+        if self.reverse < 0:
+            problems.append("reverse must be >= 0")
+        if not 0.0 <= self.cpd_w < 1.0:
+            problems.append("cpd_w must be within [0, 1)")
+        if self.max_fit_points is not None and self.max_fit_points < 10:
+            problems.append("max_fit_points must be at least 10 (or None for all)")
+        if problems:
+            raise InputError("invalid options: " + "; ".join(problems))
+        return self
+
+
+OPTION_NAMES = tuple(f.name for f in fields(Options))

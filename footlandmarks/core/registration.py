@@ -1,0 +1,80 @@
+"""Non-rigid ICP on the deformation graph: the outer loop around the solvers.
+
+Each iteration recomputes correspondences for the deformed template and then
+lowers E = E_smooth + alpha E_align for them, so the energy reported per
+iteration is the one the solver saw. Everything here runs in the normalised
+frame (template scaled to unit bounding-box diagonal after the rigid stage).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .correspondences import Matching, TargetSurface, correspondences
+from .graph import Blend, DeformationGraph
+from .nonrigid import NodewiseSolver
+
+
+@dataclass
+class Stage:
+    """A run of ICP iterations at one stiffness."""
+
+    alpha: float
+    iterations: int
+    matching: Matching
+    translation_solves: bool = False   # alternate exact global T solves with the sweeps (ours)
+    sweeps: int = 1                    # node-wise sweeps per correspondence update
+
+
+@dataclass
+class FitTrace:
+    energy: list = field(default_factory=list)        # E_total after each iteration's solve
+    residual: list = field(default_factory=list)      # mean forward distance at each iteration
+    iterations: int = 0
+
+
+def blended_normals(N: np.ndarray, blend: Blend, R: np.ndarray) -> np.ndarray:
+    """Normals carried by the graph: sum_j w_j R_j n, renormalised."""
+    Nd = np.einsum("nk,nkab,nb->na", blend.w, R[blend.idx], N)
+    L = np.linalg.norm(Nd, axis=1, keepdims=True)
+    return np.divide(Nd, L, out=np.zeros_like(Nd), where=L > 0)
+
+
+def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, target: TargetSurface,
+              stages: list[Stage], tol: float = 1e-5, progress=None):
+    """Fit node rotations and translations so the deformed V matches the target.
+
+    V: template points in the fit (normalised frame); N their unit normals or None.
+    tol: a stage ends when no point moved more than tol (unit-diagonal frame) in an iteration.
+    Returns (R, T, trace, solver).
+    """
+    blend = graph.blend(V)
+    solver = NodewiseSolver(graph, V, blend)
+    K = graph.n_nodes
+    R = np.tile(np.eye(3), (K, 1, 1))
+    T = np.zeros((K, 3))
+    Vd = solver.deformed(R, T)
+    trace = FitTrace()
+    total = sum(s.iterations for s in stages)
+    done = 0
+    for stage in stages:
+        for _ in range(stage.iterations):
+            Nd = blended_normals(N, blend, R) if N is not None else None
+            tree_d = cKDTree(Vd) if stage.matching.reverse > 0 else None
+            c, rho, d = correspondences(Vd, Nd, target, stage.matching, tree_d)
+            before = Vd.copy()
+            if stage.translation_solves:
+                Vd = solver.solve_translations(R, T, c, rho, stage.alpha)
+            for _ in range(stage.sweeps):
+                solver.sweep(R, T, Vd, c, rho, stage.alpha)
+            trace.energy.append(solver.energy(R, T, c, rho, stage.alpha, Vd)[0])
+            trace.residual.append(float(np.mean(d)))
+            trace.iterations += 1
+            done += 1
+            if progress is not None:
+                progress(done / total)
+            if float(np.max(np.abs(Vd - before))) < tol:
+                break
+    return R, T, trace, solver

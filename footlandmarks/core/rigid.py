@@ -1,0 +1,283 @@
+"""Rigid alignment: Coherent Point Drift with scale, its multi-start driver, and scaled ICP.
+
+CPD (Myronenko and Song 2010, "Point set registration: Coherent Point
+Drift", section 4): EM on a Gaussian mixture centred on the moving points Y,
+with a uniform outlier component of weight w. The M-step is a weighted
+Procrustes with scale in closed form. Notation follows the paper (X target
+N x 3, Y moving M x 3, P the M x N posterior matrix).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import Similarity, pca_frame, rotation_about
+
+
+def weighted_similarity(Y: np.ndarray, X: np.ndarray, w: np.ndarray | None = None,
+                        scale: bool = True, reflect: bool = False) -> Similarity:
+    """argmin over (s, R, t) of sum_i w_i |s R y_i + t - x_i|^2 (Umeyama), det(R) = +1 unless reflect."""
+    w = np.ones(len(Y)) if w is None else np.asarray(w, float)
+    W = w.sum()
+    mu_y = w @ Y / W
+    mu_x = w @ X / W
+    Yc, Xc = Y - mu_y, X - mu_x
+    A = (Xc * w[:, None]).T @ Yc
+    U, S, Vt = np.linalg.svd(A)
+    C = np.ones(3)
+    if not reflect:
+        C[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    R = (U * C) @ Vt
+    s = float(np.sum(S * C) / np.sum(w * np.sum(Yc * Yc, axis=1))) if scale else 1.0
+    return Similarity(s, R, mu_x - s * (R @ mu_y))
+
+
+@dataclass
+class CPDResult:
+    transform: Similarity
+    sigma2: float
+    iterations: int
+    objective: float   # negative log-likelihood per target point (lower is better)
+    history: list = field(default_factory=list)
+
+
+def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: float = 0.1,
+              max_iter: int = 100, tol: float = 1e-6, scale: bool = True,
+              sigma2: float | None = None) -> CPDResult:
+    """Rigid CPD with scale moving Y onto X.
+
+    w: weight of the uniform outlier component (0 <= w < 1).
+    sigma2: start variance; by default the paper's initialisation (mean squared
+    distance over all pairs).
+    """
+    X = np.asarray(X, float)
+    Y = np.asarray(Y, float)
+    N, D = X.shape
+    M = len(Y)
+    T = init or Similarity.identity()
+    TY = T.apply(Y)
+    if sigma2 is None:
+        sigma2 = float(np.sum((X[None] - TY[:, None]) ** 2) / (D * M * N))
+    sigma2 = max(sigma2, 1e-12)
+    X32 = X.astype(np.float32)
+    history = []
+    obj_prev = np.inf
+    it = 0
+    for it in range(1, max_iter + 1):
+        # E-step
+        # (float32 halves the cost of the M x N kernel; the sums stay float64)
+        P = _sqdist(TY.astype(np.float32), X32)               # M x N
+        P *= np.float32(-0.5 / sigma2)
+        np.exp(P, out=P)
+        c = (2.0 * np.pi * sigma2) ** (D / 2.0) * w / (1.0 - w) * M / N
+        den = P.sum(axis=0, dtype=np.float64) + c
+        P *= (1.0 / den).astype(np.float32)
+        obj = float(-np.sum(np.log(den)) / N + D / 2.0 * np.log(sigma2))
+        history.append(obj)
+        # M-step
+        Pt1, P1 = P.sum(axis=0, dtype=np.float64), P.sum(axis=1, dtype=np.float64)
+        Np = float(P1.sum())
+        if Np < 1e-12:
+            break
+        mu_x = Pt1 @ X / Np
+        mu_y = P1 @ Y / Np
+        Xh, Yh = X - mu_x, Y - mu_y
+        A = Xh.T @ (P.T @ Yh.astype(np.float32)).astype(np.float64)
+        U, S, Vt = np.linalg.svd(A)
+        C = np.ones(D)
+        C[-1] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+        R = (U * C) @ Vt
+        trAR = float(np.sum(S * C))
+        yPy = float(np.sum(P1 * np.sum(Yh * Yh, axis=1)))
+        s = trAR / yPy if scale else 1.0
+        t = mu_x - s * (R @ mu_y)
+        xPx = float(np.sum(Pt1 * np.sum(Xh * Xh, axis=1)))
+        sigma2 = max((xPx - s * trAR) / (Np * D), 1e-10)
+        T = Similarity(s, R, t)
+        TY = T.apply(Y)
+        if abs(obj_prev - obj) < tol * max(1.0, abs(obj)):
+            break
+        obj_prev = obj
+    return CPDResult(T, sigma2, it, history[-1] if history else np.inf, history)
+
+
+def _sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    d = A @ B.T
+    d *= -2.0
+    d += (A * A).sum(1)[:, None]
+    d += (B * B).sum(1)[None, :]
+    np.maximum(d, 0.0, out=d)
+    return d
+
+
+def start_rotations(n_roll: int = 4) -> list[np.ndarray]:
+    """Rotations between two PCA frames: long axis kept or flipped, n_roll turns about it.
+
+    Template and target PCA frames agree up to these symmetries: a foot's long
+    axis is unambiguous, but its sign is not, and width and height can swap
+    (a scan cut at the ankle is about as tall as it is wide).
+    """
+    flips = (np.eye(3), np.diag([-1.0, -1.0, 1.0]))
+    return [rotation_about([1.0, 0.0, 0.0], 2.0 * np.pi * k / n_roll) @ F
+            for F in flips for k in range(n_roll)]
+
+
+def pca_starts(Y: np.ndarray, X: np.ndarray, n_roll: int = 4) -> list[Similarity]:
+    """Initial similarities mapping Y's PCA frame onto X's, for every start rotation."""
+    cy, Ey, ly = pca_frame(Y)
+    cx, Ex, lx = pca_frame(X)
+    s = float(np.sqrt(lx.sum() / ly.sum()))
+    starts = []
+    for Q in start_rotations(n_roll):
+        R = Ex @ Q @ Ey.T
+        starts.append(Similarity(s, R, cx - s * (R @ cy)))
+    return starts
+
+
+@dataclass
+class RigidFit:
+    transform: Similarity
+    score: float           # robust mean symmetric closest-point distance after the fit
+    cpd: CPDResult
+    n_starts: int
+    scores: list
+
+
+def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9) -> float:
+    """Mean of the best `trim` fraction of closest-point distances, both directions.
+
+    Trimming keeps outliers and partial overlap from deciding which start wins.
+    """
+    d1, _ = cKDTree(X).query(TY)
+    d2, _ = cKDTree(TY).query(X)
+    return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
+
+
+def _trimmed_mean(d, trim):
+    k = max(1, int(len(d) * trim))
+    return float(np.mean(np.partition(d, k - 1)[:k]))
+
+
+def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w: float = 0.1,
+                    n_coarse: int = 200, n_fine: int = 800, coarse_iter: int = 25,
+                    fine_iter: int = 40, n_roll: int = 4, keep: int = 1,
+                    extra_starts: list[Similarity] | None = None, scale: bool = True) -> RigidFit:
+    """Run CPD from several PCA-based starts on small subsets, refine the best few, keep the best.
+
+    Selection is by the trimmed symmetric closest-point distance, not by
+    likelihood: likelihoods at different final sigma are not comparable.
+    """
+    from .geometry import subsample
+    Xc = X[subsample(len(X), n_coarse, rng)]
+    Yc = Y[subsample(len(Y), n_coarse, rng)]
+    starts = pca_starts(Y, X, n_roll=n_roll) + list(extra_starts or [])
+    coarse = []
+    for S in starts:
+        r = cpd_rigid(Xc, Yc, init=S, w=w, max_iter=coarse_iter, tol=1e-5, scale=scale)
+        coarse.append((symmetric_fit_score(r.transform.apply(Yc), Xc), r))
+    coarse.sort(key=lambda p: p[0])
+    Xf = X[subsample(len(X), n_fine, rng)]
+    Yf = Y[subsample(len(Y), n_fine, rng)]
+    best = None
+    for _, r in coarse[:keep]:
+        rf = cpd_rigid(Xf, Yf, init=r.transform, w=w, max_iter=fine_iter, tol=1e-6,
+                       scale=scale, sigma2=max(r.sigma2, 1e-6))
+        sc = symmetric_fit_score(rf.transform.apply(Yf), Xf)
+        if best is None or sc < best[0]:
+            best = (sc, rf)
+    return RigidFit(best[1].transform, best[0], best[1], len(starts), [c[0] for c in coarse])
+
+
+def icp_scaled(X: np.ndarray, Y: np.ndarray, init: Similarity, max_iter: int = 50,
+               tol: float = 1e-7, trim: float = 1.0, tree: cKDTree | None = None):
+    """Scaled rigid ICP (point-to-point): closest points, Umeyama with scale, repeat.
+
+    trim < 1 keeps only that fraction of the closest pairs each iteration.
+    Returns (transform, mean distance, iterations).
+    """
+    tree = tree or cKDTree(X)
+    T = init
+    prev = np.inf
+    it = 0
+    err = np.inf
+    for it in range(1, max_iter + 1):
+        TY = T.apply(Y)
+        d, j = tree.query(TY)
+        keep = np.ones(len(Y), bool)
+        if trim < 1.0:
+            keep = d <= np.quantile(d, trim)
+        err = float(np.mean(d[keep]))
+        # solve for the update in the original frame: Y -> X[j]
+        T = weighted_similarity(Y[keep], X[j[keep]])
+        if abs(prev - err) < tol * max(err, 1e-12):
+            break
+        prev = err
+    return T, err, it
+
+
+@dataclass
+class Affine:
+    """x -> A @ x + t on row vectors: X @ A.T + t."""
+
+    A: np.ndarray
+    t: np.ndarray
+
+    def apply(self, X):
+        return np.asarray(X, float) @ self.A.T + self.t
+
+
+def cpd_affine(X: np.ndarray, Y: np.ndarray, w: float = 0.1, max_iter: int = 50, tol: float = 1e-6,
+               sigma2: float | None = None, ridge: float = 0.0):
+    """Affine CPD (Myronenko and Song 2010, section 5) moving Y onto X; starts at identity.
+
+    ridge > 0 pulls A towards a similarity, i.e. towards the rigid answer it refines.
+    Returns (Affine, sigma2, iterations).
+    """
+    X = np.asarray(X, float)
+    Y = np.asarray(Y, float)
+    N, D = X.shape
+    M = len(Y)
+    X32 = X.astype(np.float32)
+    B, t = np.eye(D), np.zeros(D)
+    TY = Y.copy()
+    if sigma2 is None:
+        sigma2 = float(np.sum((X[None] - Y[:, None]) ** 2) / (D * M * N))
+    obj_prev = np.inf
+    it = 0
+    for it in range(1, max_iter + 1):
+        P = _sqdist(TY.astype(np.float32), X32)
+        P *= np.float32(-0.5 / sigma2)
+        np.exp(P, out=P)
+        c = (2.0 * np.pi * sigma2) ** (D / 2.0) * w / (1.0 - w) * M / N
+        den = P.sum(axis=0, dtype=np.float64) + c
+        P *= (1.0 / den).astype(np.float32)
+        obj = float(-np.sum(np.log(den)) / N + D / 2.0 * np.log(sigma2))
+        Pt1, P1 = P.sum(axis=0, dtype=np.float64), P.sum(axis=1, dtype=np.float64)
+        Np = float(P1.sum())
+        mu_x, mu_y = Pt1 @ X / Np, P1 @ Y / Np
+        Xh, Yh = X - mu_x, Y - mu_y
+        XPY = Xh.T @ (P.T @ Yh.astype(np.float32)).astype(np.float64)
+        YPY = (Yh * P1[:, None]).T @ Yh
+        if ridge > 0:
+            s = np.sqrt(np.trace(XPY.T @ XPY)) / max(np.trace(YPY), 1e-12)
+            lam = ridge * np.trace(YPY) / D
+            B = (XPY + lam * s * _nearest_rotation(XPY)) @ np.linalg.inv(YPY + lam * np.eye(D))
+        else:
+            B = XPY @ np.linalg.inv(YPY)
+        t = mu_x - B @ mu_y
+        xPx = float(np.sum(Pt1 * np.sum(Xh * Xh, axis=1)))
+        sigma2 = max((xPx - float(np.trace(XPY @ B.T))) / (Np * D), 1e-10)
+        TY = Y @ B.T + t
+        if abs(obj_prev - obj) < tol * max(1.0, abs(obj)):
+            break
+        obj_prev = obj
+    return Affine(B, t), sigma2, it
+
+
+def _nearest_rotation(A):
+    U, _, Vt = np.linalg.svd(A)
+    C = np.ones(3)
+    C[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    return (U * C) @ Vt
