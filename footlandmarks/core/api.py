@@ -22,7 +22,7 @@ from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
-from .geometry import (Similarity, closest_points_on_mesh, farthest_point_sampling,
+from .geometry import (Similarity, closest_points_on_mesh, even_subsample,
                        normalizing_similarity, point_cloud_normals, subsample, vertex_normals)
 from .graph import build_graph, deform
 from .options import Options
@@ -110,7 +110,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     if method == "icp":
         T, fit_score = _icp_baseline(Xn, Vn, rng)
     else:
-        rig = multi_start_cpd(Xn, Vn, rng, w=opts.cpd_w, n_roll=opts.n_roll)
+        rig = multi_start_cpd(Xn, Vn, rng, w=opts.cpd_w, n_roll=opts.n_roll, n_fine=opts.cpd_points)
         T, fit_score = rig.transform, rig.score
     timings["rigid"] = time.perf_counter() - t
     Y, LY = T.apply(Vn), T.apply(Ln)
@@ -124,8 +124,8 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         if opts.affine:
             t = time.perf_counter()
             report(0.1, "affine alignment")
-            si, sx = subsample(len(Y), 800, rng), subsample(len(Xn), 800, rng)
-            aff, _, _ = cpd_affine(Xn[sx], Y[si], w=opts.cpd_w, max_iter=40,
+            si, sx = even_subsample(Y, opts.cpd_points, rng), subsample(len(Xn), opts.cpd_points, rng)
+            aff, _, _ = cpd_affine(Xn[sx], Y[si], w=opts.cpd_w, max_iter=30,
                                    sigma2=max(rig.cpd.sigma2 * 4.0, 1e-6))
             Y, LY = aff.apply(Y), aff.apply(LY)
             A4 = np.eye(4)
@@ -134,10 +134,11 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         report(0.15, "deformation graph")
-        graph = build_graph(Y, opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling, rng)
+        graph = build_graph(Y, opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling, rng,
+                            weighting=opts.weighting)
         fit_idx = np.arange(len(Y))
         if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
-            fit_idx = np.sort(farthest_point_sampling(Y, opts.max_fit_points, rng))
+            fit_idx = even_subsample(Y, opts.max_fit_points, rng)
         N = vertex_normals(Y, F) if F is not None else point_cloud_normals(Y)
         target = TargetSurface.build(Xn, FX)
         timings["graph"] = time.perf_counter() - t

@@ -77,6 +77,39 @@ def farthest_point_sampling(X: np.ndarray, k: int, rng: np.random.Generator) -> 
     return idx
 
 
+def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """About k indices spread evenly over X: one random point per cell of a voxel grid.
+
+    A cheap stand-in for farthest-point sampling when k is in the thousands.
+    The cell size is found by bisection on the number of occupied cells.
+    """
+    n = len(X)
+    if k >= n:
+        return np.arange(n)
+    lo_c, hi_c = X.min(axis=0), X.max(axis=0)
+    extent = float(np.max(hi_c - lo_c))
+    lo, hi = extent / 1000.0, extent
+    order = rng.permutation(n)
+    Xp = X[order]
+    best = None
+    for _ in range(20):
+        h = np.sqrt(lo * hi)
+        cell = np.floor((Xp - lo_c) / h).astype(np.int64)
+        dims = cell.max(axis=0) + 1
+        keys = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        _, first = np.unique(keys, return_index=True)
+        if len(first) > k:
+            lo = h
+        else:
+            hi = h
+            best = first
+        if best is not None and abs(len(best) - k) <= 0.05 * k:
+            break
+    if best is None:
+        best = first
+    return np.sort(order[best])
+
+
 def subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     """k random distinct indices out of n (all of them, sorted, when k >= n)."""
     if k >= n:

@@ -40,14 +40,23 @@ class DeformationGraph:
     node_vertex: np.ndarray    # (K,) template vertex each node was sampled at
     neighbors: np.ndarray      # (K, kn) smoothness neighbours of each node; -1 = none
     k: int                     # nodes per blended point
+    weighting: str = "inverse"  # "inverse" (the paper's 1/d) or "sumner" ((1 - d/d_max)^2)
 
     @property
     def n_nodes(self) -> int:
         return len(self.nodes)
 
     def blend(self, P: np.ndarray) -> Blend:
-        """Inverse-distance weights of the k nearest nodes for each point in P."""
+        """Weights of the k nearest nodes for each point in P (inverse distance, or Sumner's)."""
         k = min(self.k, self.n_nodes)
+        if self.weighting == "sumner" and k < self.n_nodes:
+            # Sumner et al.: w_j = (1 - d_j / d_{k+1})^2, smooth where the 1/d weights have cusps
+            d, idx = cKDTree(self.nodes).query(P, k=k + 1)
+            d = d.reshape(len(P), k + 1)
+            w = (1.0 - d[:, :k] / np.maximum(d[:, k:], 1e-300)) ** 2
+            w = np.maximum(w, 1e-12)
+            w /= w.sum(axis=1, keepdims=True)
+            return Blend(idx.reshape(len(P), k + 1)[:, :k].astype(np.int64), w)
         d, idx = cKDTree(self.nodes).query(P, k=k)
         d = d.reshape(len(P), k)
         idx = idx.reshape(len(P), k)
@@ -68,7 +77,8 @@ class DeformationGraph:
 
 def build_graph(V: np.ndarray, n_nodes: int = 500, k: int = 10, neighbors: int = 10,
                 sampling: str = "fps", rng: np.random.Generator | None = None,
-                faces: np.ndarray | None = None, geodesic_prune: float = 0.0) -> DeformationGraph:
+                faces: np.ndarray | None = None, geodesic_prune: float = 0.0,
+                weighting: str = "inverse") -> DeformationGraph:
     """Sample nodes on the template vertices and connect each to its nearest nodes.
 
     sampling: "random" (the paper) or "fps" (farthest-point: an even cover at the same count).
@@ -90,7 +100,7 @@ def build_graph(V: np.ndarray, n_nodes: int = 500, k: int = 10, neighbors: int =
     nb = nb.reshape(n_nodes, kn + 1)[:, 1:].astype(np.int64)
     if geodesic_prune > 0 and faces is not None and len(faces):
         nb = _prune_by_surface_distance(V, faces, node_vertex, nodes, nb, geodesic_prune)
-    return DeformationGraph(nodes, node_vertex, nb, k)
+    return DeformationGraph(nodes, node_vertex, nb, k, weighting)
 
 
 def _prune_by_surface_distance(V, F, node_vertex, nodes, nb, ratio):

@@ -17,9 +17,11 @@ correspondences:
 * ``NodewiseSolver.solve_translations``: all T_j at once given the rotations,
   an exact K x K linear least-squares solve. Alternated with sweeps it moves
   the low-frequency part of the deformation that node-local updates only
-  propagate slowly (ours).
+  propagate slowly (ours: the "hybrid" solver).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
@@ -52,6 +54,34 @@ def batched_rotation(A: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
+@dataclass
+class _Batch:
+    """Precomputed terms of one colour, flat: data pairs, then predictor and predicted pairs."""
+
+    J: np.ndarray        # node ids of the batch
+    dl: np.ndarray       # data pairs: owner (index into J)
+    vi: np.ndarray       #   vertex index
+    wv: np.ndarray       #   blend weight w_ij
+    yd: np.ndarray       #   v_i - n_j
+    sk: np.ndarray       # j predicts k: neighbour id (owner order follows sl)
+    sl: np.ndarray       #   owner
+    se: np.ndarray       #   n_k - n_j
+    pk: np.ndarray       # j predicted by k: predictor id
+    pl: np.ndarray       #   owner
+    pe: np.ndarray       #   n_j - n_k
+    agg: sp.csr_matrix   # (len(J), pairs) sums every pair into its owner
+
+    def select(self, l: int) -> "_Batch":
+        """The sub-batch of the batch's l-th node alone."""
+        md, ms, mp = self.dl == l, self.sl == l, self.pl == l
+        n = int(md.sum() + ms.sum() + mp.sum())
+        z = np.zeros
+        return _Batch(self.J[l:l + 1], z(int(md.sum()), np.int64), self.vi[md], self.wv[md],
+                      self.yd[md], self.sk[ms], z(int(ms.sum()), np.int64), self.se[ms],
+                      self.pk[mp], z(int(mp.sum()), np.int64), self.pe[mp],
+                      sp.csr_matrix(np.ones((1, n))))
+
+
 class NodewiseSolver:
     """Energy and solvers for one graph and one set of fitted template points."""
 
@@ -82,27 +112,26 @@ class NodewiseSolver:
         adj.eliminate_zeros()
         self.colour = greedy_colouring(adj)
         live = self.blend.w.ravel() > 0           # a point on a node has zero weight elsewhere
-        flat_node = self.blend.idx.ravel()[live]
-        flat_vertex = np.repeat(np.arange(n), k)[live]
-        flat_slot = np.tile(np.arange(k), n)[live]
+        f_node = self.blend.idx.ravel()[live]
+        f_vert = np.repeat(np.arange(n), k)[live]
+        f_w = self.blend.w.ravel()[live]
+        nodes = self.g.nodes
         self.batches = []
         for c in range(int(self.colour.max()) + 1):
             J = np.flatnonzero(self.colour == c)
             local = np.full(K, -1, dtype=np.int64)
             local[J] = np.arange(len(J))
-            m = local[flat_node] >= 0
-            di, ds = flat_vertex[m], flat_slot[m]
-            dl = local[flat_node[m]]
+            m = local[f_node] >= 0
+            dl, vi, wv = local[f_node[m]], f_vert[m], f_w[m]
+            yd = self.V[vi] - nodes[J][dl]
             m = local[self.ej] >= 0                    # j predicts its neighbours
-            se = np.flatnonzero(m)
-            sl = local[self.ej[m]]
+            sl, sk, se = local[self.ej[m]], self.ek[m], self.e[m]
             m = local[self.ek] >= 0                    # j is predicted by a neighbour
-            pe = np.flatnonzero(m)
-            pl = local[self.ek[m]]
+            pl, pk, pe = local[self.ek[m]], self.ej[m], self.e[m]
             owner = np.r_[dl, sl, pl]
             agg = sp.csr_matrix((np.ones(len(owner)), (owner, np.arange(len(owner)))),
                                 shape=(len(J), len(owner)))
-            self.batches.append((J, di, ds, dl, se, sl, pe, pl, agg))
+            self.batches.append(_Batch(J, dl, vi, wv, yd, sk, sl, se, pk, pl, pe, agg))
 
     # ------------------------------------------------------------------ energy
     def deformed(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -123,43 +152,35 @@ class NodewiseSolver:
         return es + alpha * ea, es, ea
 
     # ------------------------------------------------------------------ node-wise closed form
-    def _pairs(self, b, R, T, Vd, c, rho, alpha):
-        """Source points y, targets x and weights of every term touching the batch's nodes."""
-        J, di, ds, dl, se, sl, pe, pl, agg = b
-        nodes = self.g.nodes
-        nj = nodes[J]
-        # data terms: alpha rho w^2 |R_j y + T_j - x|^2 with x = (c - v')/w + R_j y + T_j
-        w = self.blend.w[di, ds]
-        yd = self.V[di] - nj[dl]
-        cur = np.einsum("nab,nb->na", R[J][dl], yd) + T[J][dl]
-        xd = (c[di] - Vd[di]) / w[:, None] + cur
-        wd = alpha * rho[di] * w * w
-        # j predicts neighbour k: |R_j e_jk + T_j - (e_jk + T_k)|^2
-        ys = self.e[se]
-        xs = ys + T[self.ek[se]]
-        # j predicted by neighbour k (edge k -> j): |T_j - (R_k e_kj + n_k + T_k - n_j)|^2
-        ke = self.ej[pe]
-        xp = np.einsum("nab,nb->na", R[ke], self.e[pe]) - self.e[pe] + T[ke]
-        yp = np.zeros_like(xp)
-        y = np.vstack([yd, ys, yp])
-        x = np.vstack([xd, xs, xp])
-        wt = np.r_[wd, np.ones(len(ys) + len(yp))]
-        return y, x, wt, cur, w, yd
+    def _solve_batch(self, b: _Batch, R, T, Vd, c, rho, alpha):
+        """Exact minimiser of E over (R_j, T_j) for every node j of one batch.
 
-    def _solve_batch(self, b, R, T, Vd, c, rho, alpha):
-        J, di, ds, dl, se, sl, pe, pl, agg = b
-        y, x, wt, cur, w, yd = self._pairs(b, R, T, Vd, c, rho, alpha)
-        cols = np.hstack([wt[:, None], wt[:, None] * y, wt[:, None] * x,
-                          (wt[:, None, None] * x[:, :, None] * y[:, None, :]).reshape(-1, 9)])
-        s = agg @ cols
+        Node j's terms, as weighted pairs (y -> x) of min sum w |R y + T - x|^2:
+          data:      alpha rho_i w_ij^2 | R_j (v_i - n_j) + T_j - x_i |^2,
+                     x_i = (c_i - v'_i) / w_ij + R_j (v_i - n_j) + T_j  (v'_i with j's current part);
+          predictor: | R_j (n_k - n_j) + T_j - (n_k - n_j + T_k) |^2;
+          predicted: | T_j - (R_k (n_j - n_k) - (n_j - n_k) + T_k) |^2   (y = 0).
+        """
+        J = b.J
+        cur = (R[J][b.dl] @ b.yd[:, :, None])[:, :, 0] + T[J][b.dl]
+        xd = (c[b.vi] - Vd[b.vi]) / b.wv[:, None] + cur
+        xs = b.se + T[b.sk]
+        xp = (R[b.pk] @ b.pe[:, :, None])[:, :, 0] - b.pe + T[b.pk]
+        y = np.vstack([b.yd, b.se, np.zeros_like(xp)])
+        x = np.vstack([xd, xs, xp])
+        wt = np.r_[alpha * rho[b.vi] * b.wv * b.wv, np.ones(len(xs) + len(xp))]
+        wx = wt[:, None] * x
+        cols = np.hstack([wt[:, None], wt[:, None] * y, wx,
+                          (wx[:, :, None] * y[:, None, :]).reshape(-1, 9)])
+        s = b.agg @ cols
         Wsum = s[:, 0:1]
         mu_y = s[:, 1:4] / Wsum
         mu_x = s[:, 4:7] / Wsum
         A = s[:, 7:16].reshape(-1, 3, 3) - Wsum[:, :, None] * mu_x[:, :, None] * mu_y[:, None, :]
         Rn = batched_rotation(A)
-        Tn = mu_x - np.einsum("nab,nb->na", Rn, mu_y)
-        new = np.einsum("nab,nb->na", Rn[dl], yd) + Tn[dl]
-        Vd[di] += w[:, None] * (new - cur)
+        Tn = mu_x - (Rn @ mu_y[:, :, None])[:, :, 0]
+        new = (Rn[b.dl] @ b.yd[:, :, None])[:, :, 0] + Tn[b.dl]
+        Vd[b.vi] += b.wv[:, None] * (new - cur)
         R[J] = Rn
         T[J] = Tn
 
@@ -169,23 +190,17 @@ class NodewiseSolver:
             self._solve_batch(b, R, T, Vd, c, rho, alpha)
 
     def sweep_sequential(self, R, T, Vd, c, rho, alpha):
-        """The same sweep one node at a time (reference for tests; slow)."""
+        """The same sweep one node at a time (the paper's loop; reference for tests, slow)."""
         for b in self.batches:
-            J, di, ds, dl, se, sl, pe, pl, _ = b
-            for l in range(len(J)):
-                md, ms, mp = dl == l, sl == l, pl == l
-                nd, ns, npp = int(md.sum()), int(ms.sum()), int(mp.sum())
-                agg = sp.csr_matrix(np.ones((1, nd + ns + npp)))
-                zeros = np.zeros
-                sub = (J[l:l + 1], di[md], ds[md], zeros(nd, np.int64),
-                       se[ms], zeros(ns, np.int64), pe[mp], zeros(npp, np.int64), agg)
-                self._solve_batch(sub, R, T, Vd, c, rho, alpha)
+            for l in range(len(b.J)):
+                self._solve_batch(b.select(l), R, T, Vd, c, rho, alpha)
 
     # ------------------------------------------------------------------ global translations
     def solve_translations(self, R, T, c, rho, alpha, ridge: float = 1e-10):
         """All T at once given R: (L + alpha W^T rho W) T = D^T b + alpha W^T rho (c - base).
 
-        Returns the new deformed points. Exact minimiser over T, so E never rises.
+        Updates T in place and returns the new deformed points. The exact
+        minimiser over T, so E never rises.
         """
         nodes, idx = self.g.nodes, self.blend.idx
         local = self.V[:, None, :] - nodes[idx]

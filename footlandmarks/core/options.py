@@ -13,8 +13,9 @@ class Options:
     # --- deformation graph (the paper: 500 nodes, k = 10, random sampling)
     n_nodes: int = 500
     k: int = 10                       # nodes blended per vertex / landmark
-    graph_neighbors: int = 10         # smoothness neighbours per node
+    graph_neighbors: int = 32         # smoothness neighbours per node (paper: 10, the k nearest)
     node_sampling: str = "fps"        # "fps" (ours) or "random" (paper)
+    weighting: str = "inverse"        # "inverse" 1/d (paper) or "sumner" (1 - d/d_max)^2
     # --- energy and solver (the paper: alpha = 2000, node-wise closed form)
     alpha: float = 2000.0             # final data weight; normalised frame, so unit-independent
     stiffness_schedule: tuple = (0.001, 0.0025, 0.01, 0.05, 0.25, 1.0)
@@ -30,6 +31,7 @@ class Options:
     # --- initial alignment
     affine: bool = True               # affine CPD after the rigid CPD (ours)
     cpd_w: float = 0.1                # CPD outlier weight
+    cpd_points: int = 600             # points per set in the rigid (fine) and affine CPD
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
     # --- output
     snap_landmarks: bool = False      # project each landmark onto the scan surface
@@ -38,7 +40,7 @@ class Options:
     @staticmethod
     def paper(**overrides) -> "Options":
         """The method as published: random nodes, one stiffness, closest points, node-wise solver."""
-        base = Options(node_sampling="random", stiffness_schedule=(1.0,), iterations=30,
+        base = Options(graph_neighbors=10, node_sampling="random", weighting="inverse", stiffness_schedule=(1.0,), iterations=30,
                        solver="nodewise", max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False)
         return replace(base, **overrides)
@@ -68,6 +70,8 @@ class Options:
             problems.append("graph_neighbors must be at least 1")
         if self.node_sampling not in ("fps", "random"):
             problems.append("node_sampling must be 'fps' or 'random'")
+        if self.weighting not in ("inverse", "sumner"):
+            problems.append("weighting must be 'inverse' or 'sumner'")
         if self.solver not in ("hybrid", "nodewise"):
             problems.append("solver must be 'hybrid' or 'nodewise'")
         if not self.alpha > 0:
@@ -82,6 +86,8 @@ class Options:
             problems.append("reverse must be >= 0")
         if not 0.0 <= self.cpd_w < 1.0:
             problems.append("cpd_w must be within [0, 1)")
+        if self.cpd_points < 50:
+            problems.append("cpd_points must be at least 50")
         if self.max_fit_points is not None and self.max_fit_points < 10:
             problems.append("max_fit_points must be at least 10 (or None for all)")
         if problems:

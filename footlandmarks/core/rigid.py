@@ -161,30 +161,33 @@ def _trimmed_mean(d, trim):
 
 
 def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w: float = 0.1,
-                    n_coarse: int = 200, n_fine: int = 800, coarse_iter: int = 25,
-                    fine_iter: int = 40, n_roll: int = 4, keep: int = 1,
-                    extra_starts: list[Similarity] | None = None, scale: bool = True) -> RigidFit:
+                    n_coarse: int = 200, n_fine: int = 600, coarse_iter: int = 25,
+                    fine_iter: int = 30, n_roll: int = 4, keep: int = 1,
+                    extra_starts: list[Similarity] | None = None, scale: bool = True,
+                    select: str = "nll") -> RigidFit:
     """Run CPD from several PCA-based starts on small subsets, refine the best few, keep the best.
 
     Selection is by the trimmed symmetric closest-point distance, not by
     likelihood: likelihoods at different final sigma are not comparable.
     """
-    from .geometry import subsample
+    from .geometry import even_subsample, subsample
+    # the template is clean: spread its subset evenly; the scan may hold outliers, which an
+    # even (per-voxel) subset would over-represent, so its subset is uniform at random
     Xc = X[subsample(len(X), n_coarse, rng)]
-    Yc = Y[subsample(len(Y), n_coarse, rng)]
+    Yc = Y[even_subsample(Y, n_coarse, rng)]
     starts = pca_starts(Y, X, n_roll=n_roll) + list(extra_starts or [])
     coarse = []
     for S in starts:
         r = cpd_rigid(Xc, Yc, init=S, w=w, max_iter=coarse_iter, tol=1e-5, scale=scale)
-        coarse.append((symmetric_fit_score(r.transform.apply(Yc), Xc), r))
+        coarse.append((r.objective if select == "nll" else symmetric_fit_score(r.transform.apply(Yc), Xc), r))
     coarse.sort(key=lambda p: p[0])
     Xf = X[subsample(len(X), n_fine, rng)]
-    Yf = Y[subsample(len(Y), n_fine, rng)]
+    Yf = Y[even_subsample(Y, n_fine, rng)]
     best = None
     for _, r in coarse[:keep]:
         rf = cpd_rigid(Xf, Yf, init=r.transform, w=w, max_iter=fine_iter, tol=1e-6,
                        scale=scale, sigma2=max(r.sigma2, 1e-6))
-        sc = symmetric_fit_score(rf.transform.apply(Yf), Xf)
+        sc = rf.objective if select == "nll" else symmetric_fit_score(rf.transform.apply(Yf), Xf)
         if best is None or sc < best[0]:
             best = (sc, rf)
     return RigidFit(best[1].transform, best[0], best[1], len(starts), [c[0] for c in coarse])

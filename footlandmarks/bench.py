@@ -1,0 +1,175 @@
+"""footbench harness: python -m footlandmarks.bench SUITE_DIR [options]
+
+Runs each method on every case of a footbench suite (../shared/footbench/standard,
+or one made with make_footbench.py), for each template resolution, and prints
+the paper's table: mean / median landmark error in mm and failures (case error
+> 15 mm), then median seconds per case and peak memory (tracemalloc, MiB).
+
+    python -m footlandmarks.bench ../shared/footbench/standard
+    python -m footlandmarks.bench SUITE --methods ours,paper --resolution 5k --cases 10
+    python -m footlandmarks.bench SUITE --set graph_neighbors=10 --json out.json
+
+Methods: ours (the graph method, default options), paper (the graph method with
+the paper's settings), icp (scaled rigid ICP), cpd (non-rigid CPD).
+Timing is of predict_landmarks alone (file reading excluded), rigid start included.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import sys
+import time
+import tracemalloc
+
+import numpy as np
+
+from .core import Options, predict_landmarks
+from .core.errors import FootLandmarksError
+from .core.landmarks import landmark_error, read_landmarks
+from .core.meshio import read_mesh
+from .progress import Progress
+
+RESOLUTIONS = ("2k", "5k", "10k", "full")
+METHODS = {"ours": ("graph", "ours"), "paper": ("graph", "paper"), "icp": ("icp", "ours"),
+           "cpd": ("cpd", "ours")}
+FAIL_MM = 15.0
+
+
+def load_suite(suite_dir: str):
+    index_path = os.path.join(suite_dir, "index.json")
+    if not os.path.isfile(index_path):
+        raise FootLandmarksError(f"{suite_dir}: not a footbench suite (no index.json)")
+    with open(index_path) as f:
+        index = json.load(f)
+    return index["cases"]
+
+
+def parse_overrides(pairs: list[str]) -> dict:
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise SystemExit(f"--set expects key=value, got {p!r}")
+        k, v = p.split("=", 1)
+        try:
+            out[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            out[k] = v
+    return out
+
+
+def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=None,
+        progress=True, memory=True):
+    cases = load_suite(suite_dir)[:n_cases] if n_cases else load_suite(suite_dir)
+    src = os.path.join(suite_dir, "source")
+    template_lm = read_landmarks(os.path.join(src, "template_landmarks.json"))
+    targets = {}
+    results = {}
+    total = len(methods) * len(resolutions) * len(cases)
+    bar = Progress(total, enabled=progress)
+    for res in resolutions:
+        tm = read_mesh(os.path.join(src, f"template_{res}.ply"))
+        for mname in methods:
+            method, preset = METHODS[mname]
+            opts = Options.preset(preset, seed=seed, **(overrides or {}))
+            per_case, secs, peaks = {}, [], []
+            for c in cases:
+                cid = c["id"]
+                if cid not in targets:
+                    with open(os.path.join(suite_dir, "cases", cid + ".json")) as f:
+                        truth = json.load(f)
+                    targets[cid] = (read_mesh(os.path.join(suite_dir, "cases", cid + ".ply")), truth)
+                mesh, truth = targets[cid]
+                to_mm = 1.0 if truth.get("units") == "mm" else 1000.0
+                if memory:
+                    tracemalloc.start()
+                t0 = time.perf_counter()
+                try:
+                    r = predict_landmarks(tm.vertices, template_lm, mesh.vertices,
+                                          template_faces=tm.faces, target_faces=mesh.faces,
+                                          options=opts, method=method)
+                    err, per_lm = landmark_error(r.landmarks, truth["landmarks"], to_mm)
+                    note = None
+                except FootLandmarksError as e:      # a case the method refuses counts as a failure
+                    err, per_lm, note = float("inf"), {}, str(e)
+                dt = time.perf_counter() - t0
+                if memory:
+                    peaks.append(tracemalloc.get_traced_memory()[1] / 2 ** 20)
+                    tracemalloc.stop()
+                secs.append(dt)
+                per_case[cid] = {"error_mm": err, "seconds": dt, "per_landmark_mm": per_lm}
+                if note:
+                    per_case[cid]["error"] = note
+                bar.step(f"{mname} {res} {cid} {err:.1f} mm")
+            errs = np.array([v["error_mm"] for v in per_case.values()])
+            finite = errs[np.isfinite(errs)]
+            results.setdefault(mname, {})[res] = {
+                "mean_mm": float(np.mean(finite)) if len(finite) else float("inf"),
+                "median_mm": float(np.median(errs)),
+                "failures": int(np.sum(errs > FAIL_MM)),
+                "seconds_median": float(np.median(secs)),
+                "peak_mib": float(max(peaks)) if peaks else float("nan"),
+                "per_case": per_case,
+            }
+    bar.close()
+    return results
+
+
+def format_table(results, resolutions) -> str:
+    methods = list(results)
+    w = 22
+    lines = ["landmark error, mm: mean / median (failures > 15 mm)",
+             "method".ljust(8) + "".join(r.rjust(w) for r in resolutions)]
+    for m in methods:
+        cells = []
+        for r in resolutions:
+            x = results[m].get(r)
+            cells.append("-" if x is None else f"{x['mean_mm']:.2f} / {x['median_mm']:.2f} ({x['failures']})")
+        lines.append(m.ljust(8) + "".join(c.rjust(w) for c in cells))
+    lines += ["", "cost: median seconds per case / peak MiB",
+              "method".ljust(8) + "".join(r.rjust(w) for r in resolutions)]
+    for m in methods:
+        cells = []
+        for r in resolutions:
+            x = results[m].get(r)
+            cells.append("-" if x is None else f"{x['seconds_median']:.2f} s / {x['peak_mib']:.0f} MiB")
+        lines.append(m.ljust(8) + "".join(c.rjust(w) for c in cells))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m footlandmarks.bench", description=__doc__.split("\n")[0])
+    ap.add_argument("suite", help="footbench suite directory (holds index.json, cases/, source/)")
+    ap.add_argument("--methods", default="ours,icp,cpd", help="comma list of ours, paper, icp, cpd")
+    ap.add_argument("--resolution", action="append", choices=RESOLUTIONS,
+                    help="template resolution; repeatable (default: all four)")
+    ap.add_argument("--cases", type=int, default=None, help="run the first N cases only")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override an option of ours/paper, e.g. --set graph_neighbors=10")
+    ap.add_argument("--json", help="write the results to this file")
+    ap.add_argument("--no-memory", action="store_true", help="skip tracemalloc (slightly faster)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = ap.parse_args(argv)
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        ap.error(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
+    resolutions = a.resolution or list(RESOLUTIONS)
+    try:
+        results = run(a.suite, methods, resolutions, a.cases, a.seed, parse_overrides(a.set),
+                      progress=not a.quiet, memory=not a.no_memory)
+    except FootLandmarksError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_table(results, resolutions))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(results, f, indent=1)
+        print(f"\nwrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
