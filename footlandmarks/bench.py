@@ -3,7 +3,9 @@
 Runs each method on every case of a footbench suite (../shared/footbench/standard,
 or one made with make_footbench.py), for each template resolution, and prints
 the paper's table: mean / median landmark error in mm and failures (case error
-> 15 mm), then median seconds per case and peak memory (tracemalloc, MiB).
+> 15 mm), then median seconds per case and peak memory (the tracemalloc peak
+of a re-run of the first two cases of each cell, in MiB: tracemalloc slows
+numpy code by about half, so the timed runs go without it).
 
     python -m footlandmarks.bench ../shared/footbench/standard
     python -m footlandmarks.bench SUITE --methods ours,paper --resolution 5k --cases 10
@@ -35,6 +37,7 @@ RESOLUTIONS = ("2k", "5k", "10k", "full")
 METHODS = {"ours": ("graph", "ours"), "paper": ("graph", "paper"), "icp": ("icp", "ours"),
            "cpd": ("cpd", "ours")}
 FAIL_MM = 15.0
+MEMORY_CASES = 2      # cases per cell re-run under tracemalloc for the peak memory figure
 
 
 def load_suite(suite_dir: str):
@@ -82,19 +85,22 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
                     targets[cid] = (read_mesh(os.path.join(suite_dir, "cases", cid + ".ply")), truth)
                 mesh, truth = targets[cid]
                 to_mm = 1.0 if truth.get("units") == "mm" else 1000.0
-                if memory:
-                    tracemalloc.start()
+                call = lambda: predict_landmarks(tm.vertices, template_lm, mesh.vertices,  # noqa: E731
+                                                 template_faces=tm.faces, target_faces=mesh.faces,
+                                                 options=opts, method=method)
                 t0 = time.perf_counter()
                 try:
-                    r = predict_landmarks(tm.vertices, template_lm, mesh.vertices,
-                                          template_faces=tm.faces, target_faces=mesh.faces,
-                                          options=opts, method=method)
+                    r = call()
                     err, per_lm = landmark_error(r.landmarks, truth["landmarks"], to_mm)
                     note = None
                 except FootLandmarksError as e:      # a case the method refuses counts as a failure
                     err, per_lm, note = float("inf"), {}, str(e)
                 dt = time.perf_counter() - t0
-                if memory:
+                if memory and len(peaks) < MEMORY_CASES and note is None:
+                    # tracemalloc slows numpy-heavy code by about half, so memory is measured
+                    # on a separate run of the first cases, not on the timed one
+                    tracemalloc.start()
+                    call()
                     peaks.append(tracemalloc.get_traced_memory()[1] / 2 ** 20)
                     tracemalloc.stop()
                 secs.append(dt)

@@ -27,7 +27,7 @@ from .geometry import (Similarity, closest_points_on_mesh, even_subsample,
 from .graph import build_graph, deform
 from .options import Options
 from .registration import Stage, fit_graph
-from .rigid import cpd_affine, icp_scaled, multi_start_cpd, pca_starts, symmetric_fit_score
+from .rigid import cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd, pca_starts, symmetric_fit_score
 
 METHODS = ("graph", "icp", "cpd")
 
@@ -111,7 +111,11 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         T, fit_score = _icp_baseline(Xn, Vn, rng)
     else:
         rig = multi_start_cpd(Xn, Vn, rng, w=opts.cpd_w, n_roll=opts.n_roll, n_fine=opts.cpd_points)
-        T, fit_score = rig.transform, rig.score
+        # CPD on subsets, with an outlier weight, leaves a small bias (scale shrinks a little);
+        # a trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
+        polish = even_subsample(Vn, 4000, rng)
+        T, _, _ = icp_scaled(Xn, Vn[polish], rig.transform, max_iter=30, trim=0.9)
+        fit_score = rig.score
     timings["rigid"] = time.perf_counter() - t
     Y, LY = T.apply(Vn), T.apply(Ln)
     rigid_world = back.compose(T).compose(nt)
@@ -127,6 +131,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
             si, sx = even_subsample(Y, opts.cpd_points, rng), subsample(len(Xn), opts.cpd_points, rng)
             aff, _, _ = cpd_affine(Xn[sx], Y[si], w=opts.cpd_w, max_iter=30,
                                    sigma2=max(rig.cpd.sigma2 * 4.0, 1e-6))
+            aff = icp_affine_symmetric(Xn, Y[even_subsample(Y, 4000, rng)], aff)
             Y, LY = aff.apply(Y), aff.apply(LY)
             A4 = np.eye(4)
             A4[:3, :3], A4[:3, 3] = aff.A, aff.t

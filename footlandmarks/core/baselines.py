@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .rigid import _sqdist
+from .gmm import posterior, sqdist
 
 
 @dataclass
@@ -33,7 +33,7 @@ class GRBFField:
     def __call__(self, Z: np.ndarray) -> np.ndarray:
         out = np.empty_like(np.asarray(Z, float))
         for a in range(0, len(Z), 4096):      # bounded memory for a 44k template
-            G = np.exp(-_sqdist(Z[a:a + 4096], self.centres) / (2.0 * self.beta ** 2))
+            G = np.exp(-sqdist(Z[a:a + 4096], self.centres) / (2.0 * self.beta ** 2))
             out[a:a + 4096] = G @ self.weights
         return out
 
@@ -53,20 +53,15 @@ def cpd_nonrigid(X: np.ndarray, Y: np.ndarray, beta: float = 2.0, lam: float = 3
     Xn, Yn = (X - c0) / scale, (Y - c0) / scale
     N, D = Xn.shape
     M = len(Yn)
-    G = np.exp(-_sqdist(Yn, Yn) / (2.0 * beta ** 2))
+    G = np.exp(-sqdist(Yn, Yn) / (2.0 * beta ** 2))
     W = np.zeros((M, D))
     TY = Yn.copy()
-    sigma2 = float(np.sum((Xn[None] - Yn[:, None]) ** 2) / (D * M * N))
+    sigma2 = float(sqdist(Yn, Xn).sum() / (D * M * N))
     X32 = Xn.astype(np.float32)
     prev = np.inf
     it = 0
     for it in range(1, max_iter + 1):
-        P = _sqdist(TY.astype(np.float32), X32)
-        P *= np.float32(-0.5 / sigma2)
-        np.exp(P, out=P)
-        c = (2.0 * np.pi * sigma2) ** (D / 2.0) * w / (1.0 - w) * M / N
-        den = P.sum(axis=0, dtype=np.float64) + c
-        P *= (1.0 / den).astype(np.float32)
+        P, obj = posterior(TY, X32, sigma2, w)
         P1 = P.sum(axis=1, dtype=np.float64)
         Pt1 = P.sum(axis=0, dtype=np.float64)
         PX = (P @ X32).astype(np.float64)
@@ -80,7 +75,6 @@ def cpd_nonrigid(X: np.ndarray, Y: np.ndarray, beta: float = 2.0, lam: float = 3
         yPy = float(P1 @ np.sum(TY * TY, axis=1))
         trPXY = float(np.sum(TY * PX))
         sigma2 = max((xPx - 2.0 * trPXY + yPy) / (Np * D), 1e-10)
-        obj = -float(np.sum(np.log(den)))
         if abs(prev - obj) < tol * max(1.0, abs(obj)):
             break
         prev = obj

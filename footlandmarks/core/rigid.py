@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import Similarity, pca_frame, rotation_about
+from .gmm import posterior, sqdist
 
 
 def weighted_similarity(Y: np.ndarray, X: np.ndarray, w: np.ndarray | None = None,
@@ -59,22 +60,14 @@ def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: f
     T = init or Similarity.identity()
     TY = T.apply(Y)
     if sigma2 is None:
-        sigma2 = float(np.sum((X[None] - TY[:, None]) ** 2) / (D * M * N))
+        sigma2 = float(sqdist(TY, X).sum() / (D * M * N))
     sigma2 = max(sigma2, 1e-12)
     X32 = X.astype(np.float32)
     history = []
     obj_prev = np.inf
     it = 0
     for it in range(1, max_iter + 1):
-        # E-step
-        # (float32 halves the cost of the M x N kernel; the sums stay float64)
-        P = _sqdist(TY.astype(np.float32), X32)               # M x N
-        P *= np.float32(-0.5 / sigma2)
-        np.exp(P, out=P)
-        c = (2.0 * np.pi * sigma2) ** (D / 2.0) * w / (1.0 - w) * M / N
-        den = P.sum(axis=0, dtype=np.float64) + c
-        P *= (1.0 / den).astype(np.float32)
-        obj = float(-np.sum(np.log(den)) / N + D / 2.0 * np.log(sigma2))
+        P, obj = posterior(TY, X32, sigma2, w)                # E-step, M x N
         history.append(obj)
         # M-step
         Pt1, P1 = P.sum(axis=0, dtype=np.float64), P.sum(axis=1, dtype=np.float64)
@@ -101,15 +94,6 @@ def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: f
             break
         obj_prev = obj
     return CPDResult(T, sigma2, it, history[-1] if history else np.inf, history)
-
-
-def _sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    d = A @ B.T
-    d *= -2.0
-    d += (A * A).sum(1)[:, None]
-    d += (B * B).sum(1)[None, :]
-    np.maximum(d, 0.0, out=d)
-    return d
 
 
 def start_rotations(n_roll: int = 4) -> list[np.ndarray]:
@@ -246,17 +230,11 @@ def cpd_affine(X: np.ndarray, Y: np.ndarray, w: float = 0.1, max_iter: int = 50,
     B, t = np.eye(D), np.zeros(D)
     TY = Y.copy()
     if sigma2 is None:
-        sigma2 = float(np.sum((X[None] - Y[:, None]) ** 2) / (D * M * N))
+        sigma2 = float(sqdist(Y, X).sum() / (D * M * N))
     obj_prev = np.inf
     it = 0
     for it in range(1, max_iter + 1):
-        P = _sqdist(TY.astype(np.float32), X32)
-        P *= np.float32(-0.5 / sigma2)
-        np.exp(P, out=P)
-        c = (2.0 * np.pi * sigma2) ** (D / 2.0) * w / (1.0 - w) * M / N
-        den = P.sum(axis=0, dtype=np.float64) + c
-        P *= (1.0 / den).astype(np.float32)
-        obj = float(-np.sum(np.log(den)) / N + D / 2.0 * np.log(sigma2))
+        P, obj = posterior(TY, X32, sigma2, w)
         Pt1, P1 = P.sum(axis=0, dtype=np.float64), P.sum(axis=1, dtype=np.float64)
         Np = float(P1.sum())
         mu_x, mu_y = Pt1 @ X / Np, P1 @ Y / Np
@@ -284,3 +262,33 @@ def _nearest_rotation(A):
     C = np.ones(3)
     C[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
     return (U * C) @ Vt
+
+
+def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: int = 10,
+                         trim: float = 0.9, tol: float = 1e-7) -> Affine:
+    """Polish an affine map of Y onto X with closest points taken both ways.
+
+    Each iteration pairs every y with its closest x and every x with its
+    closest y (the worst 1 - trim of each kept out) and solves the linear
+    least squares for (A, t). Pairs from both sides keep it from shrinking
+    onto part of the target, and it is exact when X equals the mapped Y.
+    """
+    tree_x = cKDTree(X)
+    A = init
+    prev = np.inf
+    for _ in range(max_iter):
+        TY = A.apply(Y)
+        d1, j = tree_x.query(TY)
+        d2, i = cKDTree(TY).query(X)
+        k1 = d1 <= np.quantile(d1, trim)
+        k2 = d2 <= np.quantile(d2, trim)
+        src = np.vstack([Y[k1], Y[i[k2]]])
+        dst = np.vstack([X[j[k1]], X[k2]])
+        H = np.hstack([src, np.ones((len(src), 1))])
+        sol, *_ = np.linalg.lstsq(H, dst, rcond=None)
+        A = Affine(sol[:3].T, sol[3])
+        err = float(np.mean(d1[k1]) + np.mean(d2[k2]))
+        if abs(prev - err) < tol:
+            break
+        prev = err
+    return A

@@ -1,0 +1,40 @@
+"""The Gaussian-mixture E-step shared by rigid, affine and non-rigid CPD.
+
+P[m, n] = exp(-|x_n - y_m|^2 / 2 s2) / (sum_k exp(-|x_n - y_k|^2 / 2 s2) + c),
+c = (2 pi s2)^(D/2) w / (1 - w) M / N  (the uniform outlier component).
+Each column is scaled by its smallest distance before the exponential, so a
+tiny sigma (noise-free data near convergence) neither underflows to 0/0 nor
+loses the nearest match. The M x N kernel is float32: it halves the cost, and
+every sum over it is taken in float64.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """|a_i - b_j|^2 for all pairs, clipped at 0 (rounding), dtype of A @ B.T."""
+    d = A @ B.T
+    d *= -2.0
+    d += (A * A).sum(1)[:, None]
+    d += (B * B).sum(1)[None, :]
+    np.maximum(d, 0.0, out=d)
+    return d
+
+
+def posterior(TY: np.ndarray, X32: np.ndarray, sigma2: float, w: float):
+    """(P as float32 M x N, negative log-likelihood per target point incl. the sigma term)."""
+    M, D = TY.shape
+    N = len(X32)
+    P = sqdist(TY.astype(np.float32), X32)
+    dmin = P.min(axis=0).astype(np.float64)
+    P -= dmin.astype(np.float32)[None, :]
+    P *= np.float32(-0.5 / sigma2)
+    np.exp(P, out=P)
+    log_c = (D / 2.0) * np.log(2.0 * np.pi * sigma2) + np.log(w / (1.0 - w) * M / N) if w > 0 else -np.inf
+    # den_n = sum_m exp(-(d - dmin)/2s2) + c exp(dmin / 2 s2)   (everything times exp(dmin/2s2))
+    shifted_c = np.exp(np.minimum(log_c + dmin / (2.0 * sigma2), 700.0)) if w > 0 else 0.0
+    den = P.sum(axis=0, dtype=np.float64) + shifted_c
+    P *= (1.0 / den).astype(np.float32)
+    nll = float(np.sum(dmin / (2.0 * sigma2) - np.log(den)) / N + D / 2.0 * np.log(sigma2))
+    return P, nll

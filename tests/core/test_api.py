@@ -1,0 +1,108 @@
+"""predict_landmarks end to end: identity, units, poses, baselines, footbench accuracy."""
+import numpy as np
+import pytest
+
+from footlandmarks.core import Options, predict_landmarks
+from footlandmarks.core.geometry import Similarity, rotation_about
+from footlandmarks.core.landmarks import landmark_error
+from tests.conftest import load_case
+
+FAST = dict(stiffness_schedule=(0.01, 0.1, 1.0), iterations=5)
+
+
+def test_template_onto_itself_gives_landmarks_back(template_2k):
+    V, F, lm = template_2k
+    r = predict_landmarks(V, lm, V, template_faces=F, target_faces=F)
+    err = max(np.linalg.norm(r.landmarks[n] - lm[n]) for n in lm)
+    assert err * 1000 < 0.1                      # metres -> mm
+    assert r.scale == pytest.approx(1.0, abs=1e-3)
+
+
+def test_metres_and_millimetres_give_the_same_landmarks(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, _ = load_case(standard_dir, "case_001")
+    r_m = predict_landmarks(V, lm, m.vertices, template_faces=F, **FAST)
+    r_mm = predict_landmarks(V, lm, m.vertices * 1000.0, template_faces=F, **FAST)
+    for n in lm:
+        assert np.linalg.norm(r_mm.landmarks[n] - 1000.0 * r_m.landmarks[n]) < 0.01   # mm
+    # and a template in millimetres against a scan in metres
+    lm_mm = {n: p * 1000 for n, p in lm.items()}
+    r_t = predict_landmarks(V * 1000, lm_mm, m.vertices, template_faces=F, **FAST)
+    for n in lm:
+        assert np.linalg.norm(r_t.landmarks[n] - r_m.landmarks[n]) * 1000 < 0.01
+
+
+def test_any_rigid_pose_of_the_scan(template_2k):
+    V, F, lm = template_2k
+    rng = np.random.default_rng(7)
+    T = Similarity(1.07, rotation_about(rng.normal(size=3), 2.5), np.array([0.3, -0.1, 0.8]))
+    X = T.apply(V[rng.permutation(len(V))])
+    r = predict_landmarks(V, lm, X, template_faces=F, **FAST)
+    truth = {n: T.apply(p[None])[0] for n, p in lm.items()}
+    err, _ = landmark_error(r.landmarks, truth, 1000.0)
+    assert err < 1.0
+
+
+def test_inputs_are_never_modified(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, _ = load_case(standard_dir, "case_002")
+    copies = (V.copy(), F.copy(), {n: p.copy() for n, p in lm.items()}, m.vertices.copy())
+    predict_landmarks(V, lm, m.vertices, template_faces=F, **FAST)
+    assert np.array_equal(V, copies[0]) and np.array_equal(F, copies[1])
+    assert all(np.array_equal(lm[n], copies[2][n]) for n in lm)
+    assert np.array_equal(m.vertices, copies[3])
+
+
+def test_result_carries_diagnostics(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, _ = load_case(standard_dir, "case_003")
+    r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, **FAST)
+    assert r.names == list(lm)
+    assert r.deformed_vertices.shape == V.shape
+    assert set(r.landmark_distance) == set(lm)
+    assert all(d >= 0 for d in r.landmark_distance.values())
+    assert r.iterations > 0 and np.isfinite(r.energy) and len(r.energy_trace) == r.iterations
+    assert r.seconds > 0 and {"rigid", "nonrigid"} <= set(r.stage_seconds)
+    assert r.fit_residual < 0.003                       # metres: under 3 mm
+    assert np.allclose(r.transform.R @ r.transform.R.T, np.eye(3), atol=1e-9)
+
+
+def test_landmarks_need_not_be_vertices(template_2k):
+    V, F, lm = template_2k
+    off = {n + "_off": p + [0.0005, 0.0, 0.0] for n, p in lm.items()}
+    r = predict_landmarks(V, off, V, template_faces=F)
+    assert max(np.linalg.norm(r.landmarks[n] - off[n]) for n in off) * 1000 < 0.1
+
+
+@pytest.mark.parametrize("method", ["icp", "cpd"])
+def test_baselines_run_through_the_same_api(template_2k, standard_dir, method):
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_004")
+    r = predict_landmarks(V, lm, m.vertices, template_faces=F, method=method)
+    err, _ = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
+    assert r.method == method and err < 30.0
+
+
+def test_paper_preset_is_reachable():
+    p = Options.paper()
+    assert (p.n_nodes, p.k, p.alpha, p.graph_neighbors) == (500, 10, 2000.0, 10)
+    assert p.node_sampling == "random" and p.solver == "nodewise" and p.stiffness_schedule == (1.0,)
+    assert p.tangential == 1.0 and p.reverse == 0.0 and p.max_fit_points is None
+
+
+def test_footbench_end_to_end_error_bound(template_5k, standard_dir):
+    """A few standard cases with default options; the bench figure is ~3.4 mm mean."""
+    V, F, lm = template_5k
+    errs = []
+    for cid in ("case_000", "case_005", "case_010"):
+        m, truth = load_case(standard_dir, cid)
+        r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+        errs.append(landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0])
+    assert np.mean(errs) < 6.0 and max(errs) < 10.0, errs
+
+
+def test_paper_preset_end_to_end(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_006")
+    r = predict_landmarks(V, lm, m.vertices, template_faces=F, options=Options.paper(iterations=10))
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 15.0

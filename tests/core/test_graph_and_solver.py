@@ -1,0 +1,146 @@
+"""Deformation graph weights and blending; the energy and its solvers."""
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from footlandmarks.core.geometry import rotation_about
+from footlandmarks.core.graph import build_graph, deform
+from footlandmarks.core.nonrigid import NodewiseSolver
+
+
+@pytest.fixture(scope="module")
+def setup(template_2k):
+    V = template_2k[0]
+    g = build_graph(V, n_nodes=120, k=10, neighbors=10, rng=np.random.default_rng(0))
+    return V, g
+
+
+def identity(g):
+    return np.tile(np.eye(3), (g.n_nodes, 1, 1)), np.zeros((g.n_nodes, 3))
+
+
+@pytest.mark.parametrize("weighting", ["inverse", "sumner"])
+def test_weights_sum_to_one_and_are_positive(setup, weighting):
+    V, g = setup
+    g.weighting = weighting
+    P = V + np.random.default_rng(1).normal(scale=0.005, size=V.shape)   # off-vertex points too
+    b = g.blend(P)
+    assert b.idx.shape == (len(P), 10)
+    assert np.allclose(b.w.sum(axis=1), 1.0)
+    assert (b.w >= 0).all()
+    g.weighting = "inverse"
+
+
+def test_inverse_distance_weights_match_the_formula(setup):
+    V, g = setup
+    p = V[7] + 0.003
+    b = g.blend(p[None])
+    d = np.linalg.norm(g.nodes[b.idx[0]] - p, axis=1)
+    expected = (1 / d) / np.sum(1 / d)
+    assert np.allclose(b.w[0], expected)
+
+
+def test_point_on_a_node_takes_that_node_alone(setup):
+    V, g = setup
+    b = g.blend(g.nodes[:5])
+    assert np.allclose(b.w[:, 0], 1.0) and np.allclose(b.w[:, 1:], 0.0)
+    assert np.array_equal(b.idx[:, 0], np.arange(5))
+
+
+def test_identity_graph_leaves_points_unchanged(setup):
+    V, g = setup
+    R, T = identity(g)
+    P = V + 0.01
+    assert np.allclose(deform(P, g.blend(P), g.nodes, R, T), P, atol=1e-15)
+
+
+def test_common_rigid_motion_moves_points_rigidly(setup):
+    V, g = setup
+    Rg = rotation_about([0.2, 1.0, 0.3], 0.7)
+    t = np.array([0.1, -0.2, 0.3])
+    R = np.tile(Rg, (g.n_nodes, 1, 1))
+    T = g.nodes @ Rg.T + t - g.nodes            # node j: R(v - n_j) + n_j + T_j = R v + t
+    assert np.allclose(deform(V, g.blend(V), g.nodes, R, T), V @ Rg.T + t, atol=1e-12)
+
+
+def _problem(setup, seed=2):
+    V, g = setup
+    rng = np.random.default_rng(seed)
+    X = V * [1.05, 0.97, 1.02] + rng.normal(scale=0.001, size=V.shape)
+    sol = NodewiseSolver(g, V, g.blend(V))
+    R, T = identity(g)
+    Vd = sol.deformed(R, T)
+    _, j = cKDTree(X).query(Vd)
+    return sol, R, T, Vd, X[j], np.ones(len(V))
+
+
+def test_each_batch_update_never_raises_the_energy(setup):
+    sol, R, T, Vd, c, rho = _problem(setup)
+    alpha = 2000.0
+    e = sol.energy(R, T, c, rho, alpha, Vd)[0]
+    for _ in range(2):
+        for b in sol.batches:
+            sol._solve_batch(b, R, T, Vd, c, rho, alpha)
+            e_new = sol.energy(R, T, c, rho, alpha)[0]
+            assert e_new <= e * (1 + 1e-10)
+            e = e_new
+    assert np.allclose(Vd, sol.deformed(R, T), atol=1e-12)   # incremental update is exact
+
+
+def test_single_node_update_is_the_exact_minimiser(setup):
+    """Perturbing the updated node's (R_j, T_j) can only raise E."""
+    sol, R, T, Vd, c, rho = _problem(setup)
+    alpha = 2000.0
+    b = sol.batches[0].select(0)
+    sol._solve_batch(b, R, T, Vd, c, rho, alpha)
+    j = int(b.J[0])
+    e0 = sol.energy(R, T, c, rho, alpha)[0]
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        R2, T2 = R.copy(), T.copy()
+        R2[j] = rotation_about(rng.normal(size=3), 1e-3) @ R[j]
+        T2[j] = T[j] + rng.normal(scale=1e-4, size=3)
+        assert sol.energy(R2, T2, c, rho, alpha)[0] >= e0 - 1e-12
+
+
+def test_coloured_sweep_equals_sequential_node_by_node(setup):
+    sol, R, T, Vd, c, rho = _problem(setup)
+    R1, T1, V1 = R.copy(), T.copy(), Vd.copy()
+    sol.sweep(R1, T1, V1, c, rho, 2000.0)
+    sol.sweep_sequential(R, T, Vd, c, rho, 2000.0)
+    assert np.allclose(R1, R, atol=1e-12) and np.allclose(T1, T, atol=1e-12)
+
+
+def test_no_two_nodes_in_a_batch_interact(setup):
+    sol = _problem(setup)[0]
+    n, k = sol.blend.idx.shape
+    for b in sol.batches:
+        inb = np.zeros(sol.g.n_nodes, bool)
+        inb[b.J] = True
+        assert (inb[sol.blend.idx].sum(axis=1) <= 1).all()          # no shared vertex
+        assert not (inb[sol.ej] & inb[sol.ek]).any()                # no smoothness edge
+
+
+def test_translation_solve_is_exact_and_monotone(setup):
+    sol, R, T, Vd, c, rho = _problem(setup)
+    sol.sweep(R, T, Vd, c, rho, 2000.0)
+    e0 = sol.energy(R, T, c, rho, 2000.0)[0]
+    Vd = sol.solve_translations(R, T, c, rho, 2000.0)
+    e1 = sol.energy(R, T, c, rho, 2000.0)[0]
+    assert e1 <= e0 * (1 + 1e-10)
+    assert np.allclose(Vd, sol.deformed(R, T), atol=1e-12)
+    # gradient in T is zero at the solution: perturbing any T raises E
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        T2 = T + rng.normal(scale=1e-5, size=T.shape)
+        assert sol.energy(R, T2, c, rho, 2000.0)[0] >= e1 - 1e-12
+
+
+def test_hybrid_reaches_lower_energy_than_nodewise_in_same_iterations(setup):
+    sol, R, T, Vd, c, rho = _problem(setup)
+    Ra, Ta, Va = R.copy(), T.copy(), Vd.copy()
+    for _ in range(5):
+        sol.sweep(Ra, Ta, Va, c, rho, 20.0)
+        Vd = sol.solve_translations(R, T, c, rho, 20.0)
+        sol.sweep(R, T, Vd, c, rho, 20.0)
+    assert sol.energy(R, T, c, rho, 20.0)[0] <= sol.energy(Ra, Ta, c, rho, 20.0)[0]

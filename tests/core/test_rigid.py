@@ -1,0 +1,80 @@
+"""Rigid and affine CPD, scaled ICP, and the multi-start driver."""
+import numpy as np
+import pytest
+
+from footlandmarks.core.geometry import Similarity, rotation_about
+from footlandmarks.core.rigid import (cpd_affine, cpd_rigid, icp_scaled, multi_start_cpd,
+                                      weighted_similarity)
+
+
+def _random_similarity(rng, angle=0.6):
+    R = rotation_about(rng.normal(size=3), angle)
+    return Similarity(float(rng.uniform(0.7, 1.4)), R, rng.normal(size=3) * 0.2)
+
+
+@pytest.fixture
+def cloud(rng=np.random.default_rng(1)):
+    # an anisotropic blob: no symmetry, so the transform is unique
+    X = rng.normal(size=(300, 3)) * [1.0, 0.5, 0.25]
+    X[:, 0] += 0.3 * X[:, 1] ** 2
+    return X
+
+
+def test_weighted_similarity_exact(cloud):
+    T = _random_similarity(np.random.default_rng(2))
+    est = weighted_similarity(cloud, T.apply(cloud))
+    assert np.allclose(est.R, T.R, atol=1e-10)
+    assert est.s == pytest.approx(T.s, abs=1e-10)
+    assert np.allclose(est.t, T.t, atol=1e-10)
+
+
+def test_cpd_recovers_similarity_noise_free(cloud):
+    T = _random_similarity(np.random.default_rng(3))
+    X = T.apply(cloud)
+    r = cpd_rigid(X, cloud, w=0.0, max_iter=500, tol=1e-12)
+    assert np.abs(r.transform.apply(cloud) - X).max() < 1e-6
+    assert r.transform.s == pytest.approx(T.s, abs=1e-6)
+
+
+def test_cpd_with_noise_and_outliers(cloud):
+    rng = np.random.default_rng(4)
+    T = _random_similarity(rng, angle=0.4)
+    X = T.apply(cloud) + rng.normal(scale=0.01, size=cloud.shape)
+    lo, hi = X.min(0), X.max(0)
+    X = np.vstack([X, rng.uniform(lo, hi, size=(60, 3))])      # 20 % outliers
+    r = cpd_rigid(X, cloud, w=0.2, max_iter=300, tol=1e-10)
+    size = np.linalg.norm(hi - lo)
+    assert np.abs(r.transform.apply(cloud) - T.apply(cloud)).max() < 0.02 * size
+    assert r.transform.s == pytest.approx(T.s, rel=0.02)
+
+
+def test_cpd_does_not_mutate_inputs(cloud):
+    X = cloud * 1.1 + 0.05
+    Xc, Yc = X.copy(), cloud.copy()
+    cpd_rigid(X, cloud, max_iter=5)
+    assert np.array_equal(X, Xc) and np.array_equal(cloud, Yc)
+
+
+def test_affine_cpd_recovers_affine(cloud):
+    A = np.array([[1.1, 0.1, 0.0], [0.0, 0.9, 0.05], [0.02, 0.0, 1.05]])
+    X = cloud @ A.T + [0.1, -0.2, 0.05]
+    aff, _, _ = cpd_affine(X, cloud, w=0.0, max_iter=300, tol=1e-12)
+    assert np.abs(aff.apply(cloud) - X).max() < 1e-5
+
+
+def test_scaled_icp_converges_from_near_start(cloud):
+    T = _random_similarity(np.random.default_rng(5), angle=0.1)
+    X = T.apply(cloud)
+    est, err, _ = icp_scaled(X, cloud, Similarity(T.s * 1.02, T.R, T.t + 0.01), max_iter=200)
+    assert err < 1e-6
+
+
+def test_multi_start_handles_any_rotation(template_2k):
+    V, _, _ = template_2k
+    rng = np.random.default_rng(6)
+    for angle in (0.0, 2.0, 3.1):
+        T = Similarity(1.0, rotation_about(rng.normal(size=3), angle), rng.normal(size=3) * 0.05)
+        X = T.apply(V)
+        fit = multi_start_cpd(X, V, np.random.default_rng(0))
+        err = np.linalg.norm(fit.transform.apply(V) - X, axis=1).mean()
+        assert err < 0.002, f"start selection failed for a {angle:.1f} rad rotation"
