@@ -141,13 +141,16 @@ def _read_ply_binary(body, elements, order):
     for name, count, props in elements:
         has_list = any(isinstance(t, tuple) for _, t in props)
         if not has_list:
+            if name == "vertex":
+                _xyz_columns(props)
             dt = np.dtype([(p, order + t) for p, t in props])
+            if len(body) - pos < dt.itemsize * count:
+                raise FileFormatError(f"the file ends inside its '{name}' data (truncated?)")
             arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
             pos += dt.itemsize * count
             if name == "vertex":
                 vertices = np.stack([arr[a].astype(np.float64) for a in "xyz"], axis=1) \
                     if count else np.zeros((0, 3))
-                _xyz_columns(props)
             continue
         if name == "face" and len(props) == 1:
             # fast path: every face a triangle with the same count type

@@ -1,0 +1,86 @@
+"""Every bad input gets a clear FootLandmarksError (a ValueError), never a traceback from numpy."""
+import numpy as np
+import pytest
+
+from footlandmarks.core import FootLandmarksError, Options, predict_landmarks
+from footlandmarks.core.errors import InputError, LandmarkError
+
+
+@pytest.fixture(scope="module")
+def good(template_2k):
+    V, F, lm = template_2k
+    return V, F, lm
+
+
+def call(V, lm, X, **kw):
+    return predict_landmarks(V, lm, X, stiffness_schedule=(1.0,), iterations=1, **kw)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((0, 3)), "empty"),
+    (np.zeros((1, 3)), "only 1 points"),
+    (np.ones((100, 3)), "coincide"),
+    (np.c_[np.linspace(0, 1, 100), np.linspace(0, 2, 100), np.linspace(0, 3, 100)], "line"),
+    (np.c_[np.random.default_rng(0).random((100, 2)), np.zeros(100)], "plane"),
+    (np.full((50, 2), 1.0), "(n, 3)"),
+    ("not an array", "(n, 3)"),
+])
+def test_degenerate_targets(good, bad, message):
+    V, F, lm = good
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        call(V, lm, bad)
+
+
+def test_nan_and_inf_coordinates(good):
+    V, F, lm = good
+    for bad in (np.nan, np.inf, -np.inf):
+        X = V.copy()
+        X[5, 1] = bad
+        with pytest.raises(InputError, match="NaN or infinite"):
+            call(V, lm, X)
+        with pytest.raises(InputError, match="template: .*NaN or infinite"):
+            call(X, lm, V)
+
+
+def test_landmark_problems(good):
+    V, F, lm = good
+    with pytest.raises(LandmarkError, match="none given"):
+        call(V, {}, V)
+    with pytest.raises(LandmarkError, match="none given"):
+        call(V, None, V)
+    with pytest.raises(LandmarkError, match="NaN"):
+        call(V, {"heel": [np.nan, 0, 0]}, V)
+    with pytest.raises(LandmarkError, match="three numbers"):
+        call(V, {"heel": [0, 0]}, V)
+    with pytest.raises(LandmarkError, match="duplicate"):
+        call(V, (["heel", "heel"], np.zeros((2, 3))), V)
+    with pytest.raises(LandmarkError, match="text name"):
+        call(V, {"": [0, 0, 0]}, V)
+    with pytest.raises(LandmarkError, match="same coordinates and units"):
+        call(V, {"heel": V[0] + 10.0}, V)          # landmarks in another frame
+
+
+def test_faces_out_of_range(good):
+    V, F, lm = good
+    bad = F.copy()
+    bad[0, 0] = len(V) + 5
+    with pytest.raises(InputError, match="do not exist"):
+        call(V, lm, V, template_faces=bad)
+    with pytest.raises(InputError, match="do not exist"):
+        call(V, lm, V, target_faces=-np.ones((3, 3), int))
+    with pytest.raises(InputError, match="triangles"):
+        call(V, lm, V, template_faces=np.zeros((4, 4), int))
+
+
+def test_bad_options_and_method(good):
+    V, F, lm = good
+    with pytest.raises(InputError, match="n_nodes"):
+        predict_landmarks(V, lm, V, n_nodes=1)
+    with pytest.raises(InputError, match="unknown method"):
+        predict_landmarks(V, lm, V, method="magic")
+    with pytest.raises(InputError, match="tangential"):
+        predict_landmarks(V, lm, V, options=Options(tangential=2.0))
+
+
+def test_errors_are_value_errors_with_one_base_class():
+    assert issubclass(InputError, FootLandmarksError) and issubclass(FootLandmarksError, ValueError)
