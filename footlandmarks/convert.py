@@ -1,0 +1,144 @@
+"""bpy <-> numpy: world-space meshes, landmark Empties, shape keys.
+
+Thin and Blender-only; everything numerical lives in core/. Buffers passed to
+foreach_get/foreach_set are flat float32/int32 (the fast path; a (n, 3) array
+is read as n values). matrix_world is refreshed with view_layer.update()
+before it is read, since objects created in the same script carry a stale one.
+"""
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from mathutils import Matrix, Vector
+
+LANDMARK_ID = "landmark_id"
+
+
+# ----------------------------------------------------------------------------- meshes
+
+def world_mesh(obj, depsgraph=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Evaluated vertices in world space (modifiers, shape keys, transforms applied) and triangles.
+
+    Reads the evaluated copy only; the user's object and mesh are untouched.
+    """
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    ob_eval = obj.evaluated_get(depsgraph)
+    me = ob_eval.to_mesh()
+    try:
+        n = len(me.vertices)
+        co = np.empty(n * 3, dtype=np.float32)
+        if n:
+            me.attributes["position"].data.foreach_get("vector", co)
+        me.calc_loop_triangles()
+        tris = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
+        if len(tris):
+            me.loop_triangles.foreach_get("vertices", tris)
+    finally:
+        ob_eval.to_mesh_clear()
+    M = np.array(ob_eval.matrix_world, dtype=np.float64)
+    V = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+    F = tris.reshape(-1, 3).astype(np.int64) if len(tris) else None
+    return V, F
+
+
+def mesh_from_numpy(name: str, verts: np.ndarray, tris: np.ndarray | None):
+    """A new mesh datablock from (n, 3) vertices and (m, 3) triangles (or a point cloud)."""
+    verts = np.ascontiguousarray(verts, dtype=np.float32)
+    me = bpy.data.meshes.new(name)
+    if len(verts) == 0:
+        return me                       # an empty mesh has no position attribute yet
+    me.vertices.add(len(verts))
+    me.attributes["position"].data.foreach_set("vector", verts.ravel())
+    if tris is not None and len(tris):
+        tris = np.ascontiguousarray(tris, dtype=np.int32)
+        me.loops.add(tris.size)
+        me.polygons.add(len(tris))
+        me.loops.foreach_set("vertex_index", tris.ravel())
+        me.polygons.foreach_set("loop_start", np.arange(0, tris.size, 3, dtype=np.int32))
+    me.update(calc_edges=True)
+    return me
+
+
+def object_from_numpy(name: str, verts, tris, collection):
+    ob = bpy.data.objects.new(name, mesh_from_numpy(name, verts, tris))
+    collection.objects.link(ob)
+    return ob
+
+
+# ----------------------------------------------------------------------------- landmarks
+
+def landmark_empties(obj) -> list:
+    """Empties parented to obj that are landmarks: those with a landmark_id, else all child Empties."""
+    children = [c for c in obj.children if c.type == 'EMPTY']
+    tagged = [c for c in children if LANDMARK_ID in c.keys()]
+    return sorted(tagged or children, key=lambda e: e.name)
+
+
+def landmark_name(empty) -> str:
+    """The landmark's id: its landmark_id property, falling back to the Empty's name."""
+    v = empty.get(LANDMARK_ID)
+    return str(v) if v not in (None, "") else empty.name
+
+
+def read_landmarks(obj) -> dict:
+    """{landmark id: world position} for obj's landmark Empties."""
+    bpy.context.view_layer.update()
+    out = {}
+    for e in landmark_empties(obj):
+        out[landmark_name(e)] = np.array(e.matrix_world.translation[:], dtype=np.float64)
+    return out
+
+
+def add_landmark_empties(parent, landmarks: dict, collection, size: float | None = None,
+                         extra: dict | None = None) -> list:
+    """One Empty per landmark at its world position, parented to parent, tagged with landmark_id.
+
+    extra: {property name: {landmark id: value}} written as custom properties.
+    """
+    bpy.context.view_layer.update()
+    if size is None:
+        size = _display_size(landmarks)
+    out = []
+    for name, p in landmarks.items():
+        e = bpy.data.objects.new(name, None)
+        e.empty_display_type = 'SPHERE'
+        e.empty_display_size = size
+        collection.objects.link(e)
+        if parent is not None:
+            e.parent = parent
+            e.matrix_parent_inverse = parent.matrix_world.inverted()
+        e.matrix_world = Matrix.Translation(Vector([float(v) for v in p]))
+        e[LANDMARK_ID] = name
+        for prop, values in (extra or {}).items():
+            if name in values and values[name] is not None:
+                e[prop] = values[name]
+        out.append(e)
+    bpy.context.view_layer.update()
+    return out
+
+
+def _display_size(landmarks: dict) -> float:
+    """About 1.5% of the landmark spread: 4 mm on a 26 cm foot, whatever the units."""
+    P = np.array(list(landmarks.values()), dtype=float).reshape(-1, 3)
+    span = float(np.linalg.norm(P.max(0) - P.min(0))) if len(P) > 1 else 0.0
+    return max(span * 0.015, 1e-6) if span > 0 else 0.005
+
+
+# ----------------------------------------------------------------------------- shape keys
+
+def add_fit_object(name: str, basis_world: np.ndarray, fitted_world: np.ndarray, tris, collection):
+    """A new mesh object with shape keys 'Basis' (the template) and 'Registered' (the fit, value 1)."""
+    ob = object_from_numpy(name, basis_world, tris, collection)
+    ob.shape_key_add(name="Basis", from_mix=False)
+    kb = ob.shape_key_add(name="Registered", from_mix=False)
+    kb.data.foreach_set("co", np.ascontiguousarray(fitted_world, np.float32).ravel())
+    kb.value = 1.0
+    ob.data.update()
+    return ob
+
+
+def new_collection(base_name: str, parent_collection=None):
+    """A new collection (Blender makes the name unique), linked under parent or the scene."""
+    col = bpy.data.collections.new(base_name)
+    (parent_collection or bpy.context.scene.collection).children.link(col)
+    return col

@@ -1,0 +1,227 @@
+"""Operators: predict landmarks, import and export landmark files.
+
+Thin: gather world-space arrays from the scene, call core.predict_landmarks,
+write the answer into new objects. The user's template and scan are only read;
+every result goes into a new collection.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from . import convert
+from .core import FootLandmarksError, predict_landmarks
+from .core.landmarks import read_landmarks as read_landmark_file
+from .core.landmarks import write_landmarks_csv, write_landmarks_json
+from .props import RegistrationOptions, copy_options, to_options
+
+
+class UserError(Exception):
+    """A problem with the scene the user can fix; reported, never a traceback."""
+
+
+def resolve_objects(context, template_name: str, target_name: str):
+    """(template, target) from explicit names, else the panel settings, else the selection."""
+    settings = getattr(context.scene, "footlandmarks", None)
+
+    def by_name(name, role):
+        ob = bpy.data.objects.get(name)
+        if ob is None:
+            raise UserError(f"no object named '{name}' for the {role}")
+        return ob
+
+    if target_name:
+        target = by_name(target_name, "scan")
+    elif settings is not None and settings.target is not None and not template_name:
+        target = settings.target
+    else:
+        target = context.active_object
+    if template_name:
+        template = by_name(template_name, "template")
+    elif settings is not None and settings.template is not None:
+        template = settings.template
+    else:
+        others = [o for o in (context.selected_objects or []) if o is not target and o.type == 'MESH']
+        template = others[0] if len(others) == 1 else None
+    if target is None:
+        raise UserError("no scan: make the scan the active object, pick it in the Foot panel, "
+                        "or pass target='name'")
+    if template is None:
+        raise UserError("no template: select the template and the scan (scan active), pick it in "
+                        "the Foot panel, or pass template='name'")
+    for ob, role in ((template, "template"), (target, "scan")):
+        if ob.type != 'MESH':
+            raise UserError(f"the {role} '{ob.name}' is a {ob.type.lower()}, not a mesh")
+    if template == target:
+        raise UserError(f"'{template.name}' is both the template and the scan; pick two objects")
+    return template, target
+
+
+def run_prediction(context, template, target, options, progress=None) -> dict:
+    """Register template onto target and write the results; returns what was made.
+
+    Raises UserError for a scene the registration cannot use.
+    """
+    landmarks = convert.read_landmarks(template)
+    if not landmarks:
+        raise UserError(f"the template '{template.name}' has no landmarks: parent Empties to it "
+                        "(or import a landmark file onto it)")
+    depsgraph = context.evaluated_depsgraph_get()
+    V, F = convert.world_mesh(template, depsgraph)
+    X, FX = convert.world_mesh(target, depsgraph)
+    for ob, arr in ((template, V), (target, X)):
+        if len(arr) == 0:
+            raise UserError(f"the mesh '{ob.name}' is empty: it has no vertices")
+    try:
+        result = predict_landmarks(V, landmarks, X, template_faces=F, target_faces=FX,
+                                   options=options, progress=progress)
+    except FootLandmarksError as e:
+        raise UserError(str(e)) from None
+    col = convert.new_collection(f"Landmarks {target.name}")
+    dist = result.landmark_distance
+    empties = convert.add_landmark_empties(target, result.landmarks, col,
+                                           extra={"distance_to_scan": dist})
+    fit = convert.add_fit_object(f"{template.name}_fit_{target.name}", V, result.deformed_vertices, F, col)
+    summary = result.summary()
+    for key in ("iterations", "energy", "fit_residual", "scale", "seconds"):
+        fit["footlandmarks_" + key] = float(summary[key])
+    fit["footlandmarks_template"] = template.name
+    fit["footlandmarks_target"] = target.name
+    col["footlandmarks_target"] = target.name
+    return {"collection": col, "empties": empties, "fit": fit, "result": result}
+
+
+class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
+    """Deform the template onto the scan and put the template's landmarks on the scan"""
+
+    bl_idname = "footlandmarks.predict"
+    bl_label = "Predict Landmarks"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    template: StringProperty(name="Template", default="",
+                             description="Template object name (default: panel choice or the other selected mesh)")
+    target: StringProperty(name="Scan", default="",
+                           description="Scan object name (default: panel choice or the active object)")
+
+    def invoke(self, context, event):
+        settings = getattr(context.scene, "footlandmarks", None)
+        if settings is not None:
+            copy_options(settings, self)
+        return self.execute(context)
+
+    def execute(self, context):
+        t0 = time.perf_counter()
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        try:
+            template, target = resolve_objects(context, self.template, self.target)
+            made = run_prediction(context, template, target, to_options(self),
+                                  progress=lambda f, stage: wm.progress_update(int(100 * f)))
+        except UserError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        finally:
+            wm.progress_end()
+        r = made["result"]
+        worst = max(r.landmark_distance.values())
+        for w in r.warnings:
+            self.report({'WARNING'}, w)
+        self.report({'INFO'}, f"Predicted {len(r.names)} landmarks on '{target.name}' in "
+                              f"{time.perf_counter() - t0:.1f} s (fit residual {r.fit_residual:.4g}, "
+                              f"farthest landmark {worst:.4g} from the scan, in scene units)")
+        return {'FINISHED'}
+
+
+class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):
+    """Add Empties from a landmark file (JSON or CSV, world coordinates) to the active mesh"""
+
+    bl_idname = "footlandmarks.import_landmarks"
+    bl_label = "Import Landmarks"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filter_glob: StringProperty(default="*.json;*.csv", options={'HIDDEN'})
+    filename_ext = ".json"
+    object_name: StringProperty(name="Object", default="",
+                                description="Mesh to annotate (default: the active object)")
+    replace: BoolProperty(name="Replace Existing", default=False,
+                          description="Remove the object's landmark Empties with the same ids first")
+
+    def execute(self, context):
+        ob = bpy.data.objects.get(self.object_name) if self.object_name else context.active_object
+        if ob is None or ob.type != 'MESH':
+            self.report({'ERROR'}, "choose a mesh object to annotate (make it active)")
+            return {'CANCELLED'}
+        try:
+            lm = read_landmark_file(bpy.path.abspath(self.filepath))
+        except FootLandmarksError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        existing = {convert.landmark_name(e): e for e in convert.landmark_empties(ob)}
+        clash = sorted(set(existing) & set(lm))
+        if clash and not self.replace:
+            self.report({'ERROR'}, f"'{ob.name}' already has landmarks {clash}; enable Replace Existing")
+            return {'CANCELLED'}
+        for name in clash:
+            bpy.data.objects.remove(existing[name])
+        col = ob.users_collection[0] if ob.users_collection else context.scene.collection
+        convert.add_landmark_empties(ob, lm, col)
+        self.report({'INFO'}, f"Added {len(lm)} landmarks to '{ob.name}'")
+        return {'FINISHED'}
+
+
+class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
+    """Write the active object's landmarks (world coordinates) to JSON or CSV"""
+
+    bl_idname = "footlandmarks.export_landmarks"
+    bl_label = "Export Landmarks"
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json;*.csv", options={'HIDDEN'})
+    object_name: StringProperty(name="Object", default="",
+                                description="Object whose landmark Empties to export (default: active)")
+    file_format: EnumProperty(name="Format", items=[('AUTO', "From Extension", ""),
+                                                    ('JSON', "JSON", ""), ('CSV', "CSV", "")],
+                              default='AUTO')
+
+    def execute(self, context):
+        ob = bpy.data.objects.get(self.object_name) if self.object_name else context.active_object
+        if ob is None:
+            self.report({'ERROR'}, "no object to export landmarks from")
+            return {'CANCELLED'}
+        lm = convert.read_landmarks(ob)
+        if not lm:
+            self.report({'ERROR'}, f"'{ob.name}' has no landmark Empties")
+            return {'CANCELLED'}
+        path = bpy.path.abspath(self.filepath)
+        fmt = self.file_format
+        if fmt == 'AUTO':
+            fmt = 'CSV' if path.lower().endswith(".csv") else 'JSON'
+        dist = {convert.landmark_name(e): e.get("distance_to_scan") for e in convert.landmark_empties(ob)}
+        try:
+            if fmt == 'CSV':
+                write_landmarks_csv(path, lm, {"distance_to_scan": dist} if any(
+                    v is not None for v in dist.values()) else None)
+            else:
+                write_landmarks_json(path, lm, object=ob.name)
+        except OSError as e:
+            self.report({'ERROR'}, f"cannot write {path}: {e.strerror}")
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Wrote {len(lm)} landmarks to {os.path.basename(path)}")
+        return {'FINISHED'}
+
+
+classes = (FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_export_landmarks)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+
+
+def unregister():
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

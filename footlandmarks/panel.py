@@ -1,0 +1,80 @@
+"""The sidebar: View3D > Sidebar > Foot."""
+from __future__ import annotations
+
+import bpy
+
+from . import convert
+
+
+class FOOTLM_PT_main(bpy.types.Panel):
+    bl_label = "Foot Landmarks"
+    bl_idname = "FOOTLM_PT_main"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Foot"
+
+    def draw(self, context):
+        s = context.scene.footlandmarks
+        layout = self.layout
+        col = layout.column(align=True)
+        col.prop(s, "template")
+        col.prop(s, "target")
+        box = layout.box()
+        box.prop(s, "preset")
+        row = box.row(align=True)
+        row.prop(s, "n_nodes")
+        row.prop(s, "k")
+        row = box.row(align=True)
+        row.prop(s, "alpha")
+        row.prop(s, "iterations")
+        box.prop(s, "snap")
+        row = layout.row()
+        row.scale_y = 1.4
+        row.enabled = s.template is not None and s.target is not None
+        op = row.operator("footlandmarks.predict", icon='EMPTY_AXIS')
+        if s.template is not None and s.target is not None:
+            op.template, op.target = s.template.name, s.target.name
+            for name in ("preset", "n_nodes", "k", "alpha", "iterations", "snap"):
+                setattr(op, name, getattr(s, name))
+
+
+class FOOTLM_PT_landmarks(bpy.types.Panel):
+    bl_label = "Landmarks of Active Object"
+    bl_idname = "FOOTLM_PT_landmarks"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Foot"
+    bl_parent_id = "FOOTLM_PT_main"
+
+    def draw(self, context):
+        layout = self.layout
+        ob = context.active_object
+        if ob is None:
+            layout.label(text="No active object")
+            return
+        empties = convert.landmark_empties(ob)
+        if not empties:
+            layout.label(text=f"'{ob.name}' has no landmark Empties", icon='INFO')
+        col = layout.column(align=True)
+        for e in empties:
+            row = col.row()
+            row.label(text=convert.landmark_name(e), icon='EMPTY_DATA')
+            d = e.get("distance_to_scan")
+            if d is not None:
+                row.label(text=f"{d:.4g} from scan")
+        row = layout.row(align=True)
+        row.operator("footlandmarks.import_landmarks", icon='IMPORT', text="Import")
+        row.operator("footlandmarks.export_landmarks", icon='EXPORT', text="Export")
+
+
+classes = (FOOTLM_PT_main, FOOTLM_PT_landmarks)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+
+
+def unregister():
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

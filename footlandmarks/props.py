@@ -1,0 +1,73 @@
+"""Registration settings shared by the sidebar panel and the predict operator."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+
+from .core.options import Options
+
+PRESETS = [
+    ('OURS', "Ours", "Improved method: even node cover, stiff-to-soft schedule, point-to-plane, "
+     "both-way correspondences, affine start"),
+    ('PAPER', "Paper", "The published method: 500 random nodes, k = 10, alpha = 2000, "
+     "closest points, node-wise solver"),
+]
+
+
+def _is_mesh(self, obj):
+    return obj is not None and obj.type == 'MESH'
+
+
+class RegistrationOptions:
+    """Mix-in: the options a user may change, on the operator and on the scene settings."""
+
+    preset: EnumProperty(name="Method", items=PRESETS, default='OURS',
+                         description="Registration settings to start from")
+    n_nodes: IntProperty(name="Nodes", default=500, min=8, soft_max=2000,
+                         description="Deformation graph nodes sampled on the template")
+    k: IntProperty(name="Neighbours", default=10, min=1, max=32,
+                   description="Nodes that move each vertex and landmark")
+    alpha: FloatProperty(name="Alpha", default=2000.0, min=1e-3, soft_max=1e5,
+                         description="Weight of the data term against smoothness "
+                                     "(normalised frame, so independent of units)")
+    iterations: IntProperty(name="Iterations", default=0, min=0, soft_max=100,
+                            description="ICP iterations per stiffness stage (0 = the method's default)")
+    snap: BoolProperty(name="Snap to Scan", default=False,
+                       description="Project each predicted landmark onto the scan surface")
+
+
+def to_options(p) -> Options:
+    """An Options from any RegistrationOptions holder (operator or scene settings)."""
+    opts = Options.preset("paper" if p.preset == 'PAPER' else "ours")
+    changes = dict(n_nodes=int(p.n_nodes), k=int(p.k), alpha=float(p.alpha),
+                   snap_landmarks=bool(p.snap))
+    if p.iterations > 0:
+        changes["iterations"] = int(p.iterations)
+    return opts.replace(**changes)
+
+
+def copy_options(src, dst) -> None:
+    for name in ("preset", "n_nodes", "k", "alpha", "iterations", "snap"):
+        setattr(dst, name, getattr(src, name))
+
+
+class FOOTLM_PG_settings(RegistrationOptions, bpy.types.PropertyGroup):
+    template: PointerProperty(name="Template", type=bpy.types.Object, poll=_is_mesh,
+                              description="Annotated template foot (a mesh with landmark Empties)")
+    target: PointerProperty(name="Scan", type=bpy.types.Object, poll=_is_mesh,
+                            description="Scan to put the landmarks on")
+
+
+classes = (FOOTLM_PG_settings,)
+
+
+def register():
+    for c in classes:
+        bpy.utils.register_class(c)
+    bpy.types.Scene.footlandmarks = PointerProperty(type=FOOTLM_PG_settings)
+
+
+def unregister():
+    del bpy.types.Scene.footlandmarks
+    for c in reversed(classes):
+        bpy.utils.unregister_class(c)

@@ -1,0 +1,92 @@
+"""Headless Blender fixtures (bpy module, or a real Blender via tests/blender_runner.py).
+
+The extension is staged the way Blender installs it (package folder with its
+manifest inside) in a scratch local repository, then enabled, so the code runs
+as bl_ext.<repo>.footlandmarks exactly as users get it. Blender's user folder
+is a scratch directory: nothing touches the developer's own Blender.
+"""
+import csv
+import os
+import shutil
+import sys
+import tempfile
+
+import numpy as np
+import pytest
+
+_USER = tempfile.mkdtemp(prefix="footlm-blender-user-")
+os.environ.setdefault("BLENDER_USER_RESOURCES", _USER)
+
+bpy = pytest.importorskip("bpy", reason="the bpy module (pip install bpy==5.0.1) is needed")
+import addon_utils  # noqa: E402  (bpy must come first)
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+NAMES = ["big_toe_tip", "toe2_tip", "toe3_tip", "toe4_tip", "toe5_tip", "heel", "lateral_extreme",
+         "medial_extreme", "lower_heel", "arch1", "arch2", "arch3"]
+
+
+def stage_extension(dest_root: str) -> str:
+    """Copy the package and its manifest into dest_root/footlandmarks (the installed layout)."""
+    dst = os.path.join(dest_root, "footlandmarks")
+    shutil.copytree(os.path.join(REPO, "footlandmarks"), dst,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(os.path.join(REPO, "blender_manifest.toml"), dst)
+    return dst
+
+
+@pytest.fixture(scope="session")
+def addon():
+    root = tempfile.mkdtemp(prefix="footlm-ext-repo-")
+    stage_extension(root)
+    bpy.ops.preferences.extension_repo_add(name="footlm_tests", type='LOCAL',
+                                           use_custom_directory=True, custom_directory=root)
+    repo = bpy.context.preferences.extensions.repos[-1]
+    mod = f"bl_ext.{repo.module}.footlandmarks"
+    assert addon_utils.enable(mod, default_set=True, handle_error=None) is not None
+    assert hasattr(bpy.types, "FOOTLANDMARKS_OT_predict")
+    yield mod
+    addon_utils.disable(mod, default_set=True)
+
+
+@pytest.fixture(autouse=True)
+def empty_scene(addon):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    yield
+
+
+@pytest.fixture(scope="session")
+def find_template(data_dir):
+    from footlandmarks.core.meshio import read_mesh
+    d = os.path.join(data_dir, "find_template")
+    m = read_mesh(os.path.join(d, "template.obj"))
+    with open(os.path.join(d, "keypoints.csv")) as f:
+        rows = {r[0]: r[1:] for r in csv.reader(f)}
+    ids = [int(i) for i in rows["FIND"]]
+    return m.vertices, m.faces, {n: m.vertices[i] for n, i in zip(NAMES, ids)}
+
+
+def make_object(name, V, F=None, location=(0.0, 0.0, 0.0)):
+    from footlandmarks import convert
+    ob = convert.object_from_numpy(name, V, F, bpy.context.scene.collection)
+    ob.location = location
+    bpy.context.view_layer.update()
+    return ob
+
+
+def annotate(ob, landmarks):
+    """Landmark Empties parented to ob, the way an annotator makes them."""
+    from footlandmarks import convert
+    return convert.add_landmark_empties(ob, landmarks, bpy.context.scene.collection)
+
+
+def mesh_bytes(ob):
+    """Everything of an object a registration could damage, as comparable arrays."""
+    me = ob.data
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    loops = np.empty(len(me.loops), np.int32)
+    me.loops.foreach_get("vertex_index", loops)
+    keys = None if me.shape_keys is None else [kb.name for kb in me.shape_keys.key_blocks]
+    props = {k: ob[k] for k in ob.keys() if isinstance(ob[k], (int, float, str))}
+    return co.tobytes(), loops.tobytes(), tuple(np.array(ob.matrix_world).ravel()), keys, ob.name, \
+        tuple(m.name for m in ob.modifiers), props, me.name

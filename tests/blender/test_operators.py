@@ -1,0 +1,165 @@
+"""The operators headless: predict on real data, bad contexts, landmark import/export."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+import bpy
+from tests.blender.conftest import annotate, make_object, mesh_bytes
+from tests.conftest import load_case
+
+FAST = dict(iterations=4)
+
+
+@pytest.fixture
+def scene_with_find(find_template, standard_dir):
+    V, F, lm = find_template
+    tmpl = make_object("FIND_template", V, F)
+    annotate(tmpl, lm)
+    m, truth = load_case(standard_dir, "case_007")
+    scan = make_object("scan_007", m.vertices, m.faces)
+    return tmpl, scan, truth
+
+
+def predicted_empties(scan):
+    return {e["landmark_id"]: np.array(e.matrix_world.translation[:])
+            for e in scan.children if "landmark_id" in e.keys()}
+
+
+def test_predict_on_real_data(scene_with_find):
+    tmpl, scan, truth = scene_with_find
+    before = (mesh_bytes(tmpl), mesh_bytes(scan))
+    tmpl_children = sorted(c.name for c in tmpl.children)
+    assert bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name) == {'FINISHED'}
+    bpy.context.view_layer.update()
+    pred = predicted_empties(scan)
+    assert set(pred) == set(truth["landmarks"])
+    err = np.mean([np.linalg.norm(pred[n] - np.array(p)) for n, p in truth["landmarks"].items()]) * 1000
+    assert err < 8.0, f"mean landmark error {err:.1f} mm"
+    # the deformed copy, with its shape keys, in a new collection
+    fits = [o for o in bpy.data.objects if o.name.startswith("FIND_template_fit")]
+    assert len(fits) == 1
+    keys = fits[0].data.shape_keys.key_blocks
+    assert [k.name for k in keys] == ["Basis", "Registered"] and keys["Registered"].value == 1.0
+    col = fits[0].users_collection[0]
+    assert col.name.startswith("Landmarks scan_007") and all(e.name in col.objects for e in scan.children)
+    for e in scan.children:
+        assert e.get("distance_to_scan") is not None and e.get("distance_to_scan") >= 0
+    # user's objects bit-identical; the template keeps exactly its own landmarks
+    assert (mesh_bytes(tmpl), mesh_bytes(scan)) == before
+    assert sorted(c.name for c in tmpl.children) == tmpl_children
+
+
+def test_predict_twice_gives_two_results(scene_with_find):
+    tmpl, scan, _ = scene_with_find
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
+    cols = [c for c in bpy.data.collections if c.name.startswith("Landmarks scan_007")]
+    assert len(cols) == 2
+    assert len([e for e in scan.children if e.type == 'EMPTY']) == 24
+    assert len(tmpl.children) == 12
+
+
+def test_predict_from_selection_and_with_object_transforms(find_template, standard_dir):
+    V, F, lm = find_template
+    tmpl = make_object("tmpl", V, F, location=(1.0, 2.0, 0.0))      # moved template
+    annotate(tmpl, {n: p + [1.0, 2.0, 0.0] for n, p in lm.items()})
+    m, truth = load_case(standard_dir, "case_008")
+    scan = make_object("scan", m.vertices - [0.0, 0.0, 0.5], m.faces, location=(0.0, 0.0, 0.5))
+    for o in bpy.context.scene.objects:
+        o.select_set(False)
+    tmpl.select_set(True)
+    scan.select_set(True)
+    bpy.context.view_layer.objects.active = scan
+    assert bpy.ops.footlandmarks.predict(**FAST) == {'FINISHED'}
+    bpy.context.view_layer.update()
+    pred = predicted_empties(scan)
+    err = np.mean([np.linalg.norm(pred[n] - np.array(p)) for n, p in truth["landmarks"].items()]) * 1000
+    assert err < 10.0
+
+
+def small_tetra_cloud(n=200, seed=0):
+    return np.random.default_rng(seed).normal(size=(n, 3)) * [0.1, 0.04, 0.03]
+
+
+@pytest.mark.parametrize("case, message", [
+    ("no_target", "no scan"),
+    ("no_template", "no template"),
+    ("target_not_mesh", "not a mesh"),
+    ("no_landmarks", "has no landmarks"),
+    ("empty_mesh", "is empty"),
+    ("flat_mesh", "plane"),
+    ("same_object", "both the template and the scan"),
+    ("missing_name", "no object named"),
+])
+def test_bad_context_raises_clear_error(case, message):
+    X = small_tetra_cloud()
+    tmpl = make_object("tmpl", X)
+    annotate(tmpl, {"heel": X[0], "toe": X[1]})
+    scan = make_object("scan", small_tetra_cloud(seed=1))
+    kw = dict(template="tmpl", target="scan")
+    if case == "no_target":
+        kw = {}
+        bpy.context.view_layer.objects.active = None
+    elif case == "no_template":
+        kw = dict(target="scan")
+    elif case == "target_not_mesh":
+        cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+        bpy.context.scene.collection.objects.link(cam)
+        kw["target"] = "cam"
+    elif case == "no_landmarks":
+        kw["template"] = make_object("bare", X).name
+    elif case == "empty_mesh":
+        kw["target"] = make_object("empty", np.zeros((0, 3))).name
+    elif case == "flat_mesh":
+        flat = X.copy()
+        flat[:, 2] = 0
+        kw["target"] = make_object("flat", flat).name
+    elif case == "same_object":
+        kw["target"] = "tmpl"
+    elif case == "missing_name":
+        kw["target"] = "nope"
+    before = mesh_bytes(tmpl)
+    n_objects = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.footlandmarks.predict(**kw)
+    assert mesh_bytes(tmpl) == before and len(bpy.data.objects) == n_objects
+
+
+def test_import_and_export_landmarks(tmp_path):
+    X = small_tetra_cloud()
+    ob = make_object("annotate_me", X)
+    path = tmp_path / "lm.json"
+    path.write_text(json.dumps({"landmarks": {"heel": [0.01, 0.02, 0.03], "big_toe_tip": [0.1, 0, 0]}}))
+    bpy.context.view_layer.objects.active = ob
+    assert bpy.ops.footlandmarks.import_landmarks(filepath=str(path)) == {'FINISHED'}
+    assert sorted(e["landmark_id"] for e in ob.children) == ["big_toe_tip", "heel"]
+    with pytest.raises(RuntimeError, match="already has landmarks"):
+        bpy.ops.footlandmarks.import_landmarks(filepath=str(path))
+    for ext in ("json", "csv"):
+        out = tmp_path / f"out.{ext}"
+        assert bpy.ops.footlandmarks.export_landmarks(filepath=str(out), object_name=ob.name) == {'FINISHED'}
+        from footlandmarks.core.landmarks import read_landmarks
+        back = read_landmarks(str(out))
+        assert np.allclose(back["heel"], [0.01, 0.02, 0.03], atol=1e-6)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("heel,1,2\n")
+    with pytest.raises(RuntimeError, match="needs name,x,y,z"):
+        bpy.ops.footlandmarks.import_landmarks(filepath=str(bad))
+
+
+def test_landmark_id_falls_back_to_the_empty_name():
+    from footlandmarks import convert
+    X = small_tetra_cloud()
+    ob = make_object("t", X)
+    e = bpy.data.objects.new("medial_extreme", None)
+    bpy.context.scene.collection.objects.link(e)
+    e.parent = ob
+    assert list(convert.read_landmarks(ob)) == ["medial_extreme"]
+
+
+def test_panel_and_settings_registered():
+    assert hasattr(bpy.types, "FOOTLM_PT_main") and hasattr(bpy.types, "FOOTLM_PT_landmarks")
+    s = bpy.context.scene.footlandmarks
+    assert s.preset == 'OURS' and s.n_nodes == 500 and s.k == 10 and s.alpha == 2000.0
