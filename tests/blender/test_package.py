@@ -1,0 +1,99 @@
+"""The built extension zip: validated by Blender's tool, installed into a clean Blender, used.
+
+The install runs in a fresh process whose import system refuses scipy from
+anywhere but the extension's own wheel folder, so the test fails if the zip's
+wheels are missing, broken or not picked up (a venv scipy would otherwise hide it).
+"""
+import os
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, REPO)
+import build  # noqa: E402
+
+INSTALL_AND_RUN = r'''
+import importlib.abc, importlib.machinery, json, os, sys
+class OnlyExtensionScipy(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name != "scipy":
+            return None
+        dirs = [p for p in sys.path if os.sep + ".local" + os.sep in p and "extensions" in p]
+        spec = importlib.machinery.PathFinder.find_spec(name, dirs)
+        if spec is None:
+            raise ImportError("scipy may only come from the extension's wheels; searched " + repr(dirs))
+        return spec
+sys.meta_path.insert(0, OnlyExtensionScipy())
+import bpy, numpy as np
+zip_path, tmpl_path, lm_path, case_path = sys.argv[1:5]
+bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+mod = "bl_ext.user_default.footlandmarks"
+assert mod in bpy.context.preferences.addons, "extension not enabled after install"
+import scipy
+assert os.sep + ".local" + os.sep in scipy.__file__, scipy.__file__
+ext = sys.modules[mod]
+from importlib import import_module
+meshio = import_module(mod + ".core.meshio")
+convert = import_module(mod + ".convert")
+t = meshio.read_mesh(tmpl_path); c = meshio.read_mesh(case_path)
+lm = json.load(open(lm_path))["landmarks"]
+col = bpy.context.scene.collection
+tmpl = convert.object_from_numpy("tmpl", t.vertices, t.faces, col)
+convert.add_landmark_empties(tmpl, {k: np.array(v) for k, v in lm.items()}, col)
+scan = convert.object_from_numpy("scan", c.vertices, c.faces, col)
+res = bpy.ops.footlandmarks.predict(template="tmpl", target="scan", iterations=3)
+assert res == {"FINISHED"}, res
+n = len([e for e in scan.children if "landmark_id" in e.keys()])
+print("PACKAGE_OK", n, scipy.__version__, scipy.__file__)
+'''
+
+
+@pytest.fixture(scope="module")
+def linux_zip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dist")
+    zips = build.build(["linux-x64"], str(out), os.path.join(REPO, "wheels"),
+                       str(tmp_path_factory.mktemp("staging")))
+    return zips[0]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="installs the linux-x64 zip")
+def test_zip_installs_into_clean_blender_and_runs(linux_zip, standard_dir):
+    assert os.path.basename(linux_zip) == "footlandmarks-0.1.0-linux-x64.zip"
+    import zipfile
+    names = zipfile.ZipFile(linux_zip).namelist()
+    assert any(n.startswith("wheels/scipy-1.15.3-cp311") for n in names)
+    assert any(n.startswith("wheels/scipy-1.15.3-cp313") for n in names)
+    assert not any("numpy" in n for n in names)
+    assert "blender_manifest.toml" in names and "__init__.py" in names
+    assert not any("__pycache__" in n for n in names)
+    user = tempfile.mkdtemp(prefix="footlm-clean-user-")
+    env = dict(os.environ, BLENDER_USER_RESOURCES=user, PYTHONNOUSERSITE="1")
+    env.pop("PYTHONPATH", None)
+    src = os.path.join(standard_dir, "source")
+    p = subprocess.run([sys.executable, "-c", INSTALL_AND_RUN, linux_zip,
+                        os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
+                        os.path.join(standard_dir, "cases", "case_001.ply")],
+                       capture_output=True, text=True, env=env, cwd=user, timeout=600)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("PACKAGE_OK")][0]
+    assert line.split()[1] == "12" and line.split()[2] == "1.15.3"
+    assert user in line
+
+
+def test_validation_failure_stops_the_build(tmp_path, monkeypatch):
+    """A manifest Blender's validator rejects must fail build.py loudly, not produce a zip."""
+    bad = tmp_path / "repo"
+    (bad / "footlandmarks").mkdir(parents=True)
+    (bad / "footlandmarks" / "__init__.py").write_text("def register(): pass\ndef unregister(): pass\n")
+    with open(os.path.join(REPO, "blender_manifest.toml")) as f:
+        text = f.read().replace('tagline = "Predict anatomical landmarks on 3D foot scans"',
+                                'tagline = "Predict landmarks."')
+    (bad / "blender_manifest.toml").write_text(text)
+    monkeypatch.setattr(build, "HERE", str(bad))
+    monkeypatch.setattr(build, "download_wheels", lambda p, c: [])
+    with pytest.raises(build.BuildError, match="tagline"):
+        build.build(["linux-x64"], str(tmp_path / "dist"), str(tmp_path / "w"), str(tmp_path / "s"))
+    assert not list((tmp_path / "dist").glob("*.zip"))
