@@ -1,0 +1,59 @@
+"""python -m footlandmarks batch|demo  (needs Blender: the bpy module, or blender -b; see README)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .core.errors import FootLandmarksError
+from .core.options import Options
+
+
+def _options(a) -> Options:
+    opts = Options.preset(a.preset)
+    changes = {}
+    for name in ("n_nodes", "k", "alpha", "iterations", "seed"):
+        v = getattr(a, name)
+        if v is not None:
+            changes[name] = v
+    if a.snap:
+        changes["snap_landmarks"] = True
+    return opts.replace(**changes).validate()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m footlandmarks",
+                                 description="Anatomical landmarks on 3D foot scans")
+    sub = ap.add_subparsers(dest="command", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    g = common.add_argument_group("registration options")
+    g.add_argument("--preset", choices=["ours", "paper"], default="ours")
+    g.add_argument("--nodes", dest="n_nodes", type=int)
+    g.add_argument("--k", type=int, help="nodes blended per vertex")
+    g.add_argument("--alpha", type=float)
+    g.add_argument("--iterations", type=int, help="ICP iterations per stiffness stage")
+    g.add_argument("--seed", type=int)
+    g.add_argument("--snap", action="store_true", help="project landmarks onto the scan surface")
+    b = sub.add_parser("batch", parents=[common], help="landmarks for every scan in a folder")
+    b.add_argument("--template", required=True, help=".blend with an annotated template, or PLY/OBJ/STL")
+    b.add_argument("--landmarks", help="landmarks of a mesh-file template (JSON or CSV)")
+    b.add_argument("--template-object", help="which mesh in the .blend is the template")
+    b.add_argument("--scans", required=True, help="folder of PLY/OBJ/STL scans")
+    b.add_argument("--out", required=True, help="output folder")
+    b.add_argument("--blend", action="store_true", help="also save results.blend with everything")
+    d = sub.add_parser("demo", parents=[common], help="the whole pipeline on the shared sample data")
+    d.add_argument("--out", default="out/demo")
+    a = ap.parse_args(argv)
+    from .batch import BatchError, run_batch, run_demo
+    try:
+        opts = _options(a)
+        if a.command == "batch":
+            failed = run_batch(a.template, a.landmarks, a.scans, a.out, opts, a.blend, a.template_object)
+            return 1 if failed else 0
+        return run_demo(a.out, opts)
+    except (BatchError, FootLandmarksError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""Headless batch runs and the demo, on top of the Blender side (bpy module or `blender -b`).
+
+    python -m footlandmarks batch --template T.blend --scans DIR --out OUT [--blend]
+    python -m footlandmarks batch --template T.ply --landmarks L.json --scans DIR --out OUT
+    python -m footlandmarks demo [--out OUT]
+
+Mesh files are read by core.meshio in their own coordinates (no axis
+conversion), so a mesh and its landmark JSON always agree. One bad scan is
+reported and skipped; the batch goes on.
+"""
+from __future__ import annotations
+
+import csv
+import os
+import sys
+import time
+
+import numpy as np
+
+from .core.errors import FootLandmarksError
+from .core.landmarks import read_landmarks, write_landmarks_csv, write_landmarks_json
+from .core.meshio import MESH_EXTENSIONS, read_mesh
+from .progress import Progress
+
+
+class BatchError(Exception):
+    """Stops the whole batch (bad template, no scans); per-scan problems never do."""
+
+
+def require_bpy():
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        raise BatchError("this command needs Blender: install the bpy module (pip install bpy==5.0.1) "
+                         "or run it inside Blender: blender -b --python scripts/blender_cli.py -- "
+                         + " ".join(sys.argv[1:])) from None
+    ensure_registered()
+
+
+def ensure_registered():
+    """Register the operators unless an installed extension already did."""
+    import bpy
+    if not hasattr(bpy.types, "FOOTLANDMARKS_OT_predict"):
+        from . import register
+        register()
+
+
+def load_template(template_path: str, landmarks_path: str | None, object_name: str | None):
+    """The template object: from a .blend (a mesh with landmark Empties) or a mesh file + landmarks."""
+    import bpy
+    from . import convert
+    if not os.path.isfile(template_path):
+        raise BatchError(f"template not found: {template_path}")
+    if template_path.lower().endswith(".blend"):
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(template_path))
+        if object_name:
+            ob = bpy.data.objects.get(object_name)
+            if ob is None or ob.type != 'MESH':
+                raise BatchError(f"{template_path} has no mesh object named '{object_name}'")
+        else:
+            cands = [o for o in bpy.context.scene.objects if o.type == 'MESH' and convert.landmark_empties(o)]
+            if len(cands) != 1:
+                names = ", ".join(o.name for o in cands) or "none"
+                raise BatchError(f"{template_path}: expected one mesh with landmark Empties, found {names}; "
+                                 "name it with --template-object")
+            ob = cands[0]
+        if landmarks_path:
+            raise BatchError("--landmarks is for mesh-file templates; a .blend carries its own Empties")
+        return ob
+    if not landmarks_path:
+        raise BatchError("a mesh-file template needs its landmarks: --landmarks L.json (or .csv)")
+    bpy.ops.wm.read_homefile(use_empty=True)
+    try:
+        mesh = read_mesh(template_path)
+        lm = read_landmarks(landmarks_path)
+    except FootLandmarksError as e:
+        raise BatchError(str(e)) from None
+    name = object_name or os.path.splitext(os.path.basename(template_path))[0]
+    ob = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
+    convert.add_landmark_empties(ob, lm, bpy.context.scene.collection)
+    return ob
+
+
+def list_scans(scan_dir: str) -> list[str]:
+    if not os.path.isdir(scan_dir):
+        raise BatchError(f"scan folder not found: {scan_dir}")
+    scans = sorted(os.path.join(scan_dir, f) for f in os.listdir(scan_dir)
+                   if f.lower().endswith(MESH_EXTENSIONS))
+    if not scans:
+        raise BatchError(f"no PLY, OBJ or STL files in {scan_dir}")
+    return scans
+
+
+def predict_file(template, scan_path: str, options, keep: bool):
+    """Register template onto one scan file; returns (row dict, landmarks, distances)."""
+    import bpy
+    from . import convert
+    from .operators import UserError, run_prediction
+    name = os.path.splitext(os.path.basename(scan_path))[0]
+    t0 = time.perf_counter()
+    mesh = read_mesh(scan_path)
+    scan = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
+    try:
+        made = run_prediction(bpy.context, template, scan, options)
+    except UserError:
+        if not keep:
+            _remove(scan)
+        raise
+    r = made["result"]
+    row = {"scan": name, "status": "ok", "error": "", "seconds": round(time.perf_counter() - t0, 3),
+           "iterations": r.iterations, "fit_residual": r.fit_residual, "scale": r.scale,
+           "energy": r.energy, "warnings": " | ".join(r.warnings)}
+    for n in r.names:
+        p = r.landmarks[n]
+        row.update({f"{n}_x": p[0], f"{n}_y": p[1], f"{n}_z": p[2],
+                    f"{n}_distance": r.landmark_distance[n]})
+    if not keep:
+        for ob in list(made["collection"].objects):
+            _remove(ob)
+        bpy.data.collections.remove(made["collection"])
+        _remove(scan)
+    return row, r.landmarks, r.landmark_distance
+
+
+def _remove(ob):
+    import bpy
+    data = ob.data
+    bpy.data.objects.remove(ob)
+    if data is not None and data.users == 0:
+        bpy.data.meshes.remove(data)
+
+
+def run_batch(template_path, landmarks_path, scan_dir, out_dir, options, save_blend=False,
+              object_name=None, stream=sys.stdout) -> int:
+    """Returns the number of scans that failed."""
+    require_bpy()
+    import bpy
+    template = load_template(template_path, landmarks_path, object_name)
+    scans = list_scans(scan_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    rows, failed = [], 0
+    bar = Progress(len(scans))
+    for path in scans:
+        name = os.path.splitext(os.path.basename(path))[0]
+        try:
+            row, lm, dist = predict_file(template, path, options, keep=save_blend)
+            write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), lm,
+                                 distance_to_scan=dist, scan=os.path.basename(path))
+            write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), lm,
+                                {"distance_to_scan": dist})
+            print(f"{name}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}", file=stream)
+        except Exception as e:        # one bad scan never ends the batch
+            from .operators import UserError
+            msg = str(e) if isinstance(e, (UserError, FootLandmarksError)) else f"{type(e).__name__}: {e}"
+            row = {"scan": name, "status": "error", "error": msg}
+            failed += 1
+            print(f"{name}: ERROR {msg}", file=stream)
+        rows.append(row)
+        bar.step(name)
+    bar.close()
+    _write_summary(os.path.join(out_dir, "summary.csv"), rows)
+    if save_blend:
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(os.path.join(out_dir, "results.blend")))
+    print(f"{len(scans) - failed} of {len(scans)} scans done; results in {out_dir}", file=stream)
+    return failed
+
+
+def _write_summary(path, rows):
+    cols = []
+    for r in rows:
+        for k in r:
+            if k not in cols:
+                cols.append(k)
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+# ----------------------------------------------------------------------------- demo
+
+DEMO_CASES = ("case_000", "case_001", "case_002")
+FIND_NAMES = ["big_toe_tip", "toe2_tip", "toe3_tip", "toe4_tip", "toe5_tip", "heel",
+              "lateral_extreme", "medial_extreme", "lower_heel", "arch1", "arch2", "arch3"]
+
+
+def shared_dir() -> str:
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    d = os.environ.get("FOOTLANDMARKS_SHARED", os.path.join(os.path.dirname(here), "shared"))
+    if not os.path.isdir(d):
+        raise BatchError(f"shared sample data not found at {d}; set FOOTLANDMARKS_SHARED")
+    return d
+
+
+def find_template_landmarks(find_dir: str, vertices: np.ndarray) -> dict:
+    """The FIND template's 12 keypoints (vertex ids in keypoints.csv) as positions."""
+    with open(os.path.join(find_dir, "keypoints.csv")) as f:
+        rows = {r[0]: r[1:] for r in csv.reader(f)}
+    return {n: vertices[int(i)] for n, i in zip(FIND_NAMES, rows["FIND"])}
+
+
+def run_demo(out_dir: str, options, stream=sys.stdout) -> int:
+    """The whole pipeline on the shared sample data; writes demo.blend and landmark files."""
+    import json
+    require_bpy()
+    import bpy
+    from . import convert
+    from .core.landmarks import landmark_error
+    from .operators import run_prediction
+    sh = shared_dir()
+    find_dir = os.path.join(sh, "data", "find_template")
+    bpy.ops.wm.read_homefile(use_empty=True)
+    t = read_mesh(os.path.join(find_dir, "template.obj"))
+    col = bpy.context.scene.collection
+    template = convert.object_from_numpy("FIND_template", t.vertices, t.faces, col)
+    convert.add_landmark_empties(template, find_template_landmarks(find_dir, t.vertices), col)
+    scans = [(os.path.join(sh, "data", "scans", f), None)
+             for f in ("dupontgu_left_foot.stl", "dupontgu_right_foot.stl")]
+    cases = os.path.join(sh, "footbench", "standard", "cases")
+    scans += [(os.path.join(cases, c + ".ply"), os.path.join(cases, c + ".json")) for c in DEMO_CASES]
+    os.makedirs(out_dir, exist_ok=True)
+    print(f"template: FIND ({len(t.vertices)} vertices, 12 keypoints); {len(scans)} scans", file=stream)
+    errors = []
+    for path, truth_path in scans:
+        name = os.path.splitext(os.path.basename(path))[0]
+        m = read_mesh(path)
+        scan = convert.object_from_numpy(name, m.vertices, m.faces, col)
+        t0 = time.perf_counter()
+        made = run_prediction(bpy.context, template, scan, options)
+        dt = time.perf_counter() - t0
+        r = made["result"]
+        write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), r.landmarks,
+                             distance_to_scan=r.landmark_distance)
+        write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), r.landmarks,
+                            {"distance_to_scan": r.landmark_distance})
+        line = f"{name:24s} {dt:5.1f} s  fit residual {r.fit_residual * 1000:.2f} mm"
+        if truth_path:
+            with open(truth_path) as f:
+                truth = json.load(f)
+            err, _ = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
+            errors.append(err)
+            line += f"  landmark error {err:.2f} mm (ground truth)"
+        else:
+            line += "  (real scan: no ground truth)"
+        for w in r.warnings:
+            line += f"\n    warning: {w}"
+        print(line, file=stream)
+    blend = os.path.abspath(os.path.join(out_dir, "demo.blend"))
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    if errors:
+        print(f"mean landmark error over {len(errors)} footbench cases: {np.mean(errors):.2f} mm", file=stream)
+    print(f"wrote {blend} and the landmark files in {out_dir}", file=stream)
+    return 0

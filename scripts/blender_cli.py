@@ -1,0 +1,33 @@
+"""Run the footlandmarks command line inside a real Blender:
+
+    blender -b --python scripts/blender_cli.py -- batch --template T.blend --scans DIR --out OUT
+    blender -b --python scripts/blender_cli.py -- demo
+
+Uses the installed extension when it is enabled in that Blender (its scipy
+wheels come with it); otherwise the package beside this script, which then
+needs scipy importable in Blender's Python.
+"""
+import os
+import sys
+
+argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+pkg = None
+try:
+    import addon_utils
+    import bpy
+    bpy.ops.wm.read_userpref()
+    for mod in list(bpy.context.preferences.addons.keys()):
+        if mod.endswith(".footlandmarks"):
+            addon_utils.enable(mod, default_set=False)
+            pkg = mod
+            break
+except Exception:         # no preferences or no extension: fall back to the repository copy
+    pkg = None
+if pkg is None:
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    pkg = "footlandmarks"
+import importlib
+
+cli = importlib.import_module(pkg + ".__main__")
+code = cli.main(argv)
+sys.exit(code)

@@ -1,0 +1,72 @@
+"""The batch command end to end, as a user runs it (a subprocess with the bpy module)."""
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def run_cli(*args, cwd):
+    env = dict(os.environ, PYTHONPATH=REPO)
+    return subprocess.run([sys.executable, "-m", "footlandmarks", *args], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=900)
+
+
+def test_batch_three_scans_one_broken(tmp_path, standard_dir):
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for cid in ("case_010", "case_011"):
+        shutil.copy(os.path.join(standard_dir, "cases", cid + ".ply"), scans / (cid + ".ply"))
+    (scans / "broken.stl").write_bytes(b"solid nothing here\n")
+    src = os.path.join(standard_dir, "source")
+    out = tmp_path / "out"
+    p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"),
+                "--landmarks", os.path.join(src, "template_landmarks.json"),
+                "--scans", str(scans), "--out", str(out), "--iterations", "4", "--blend", cwd=tmp_path)
+    assert p.returncode == 1, p.stderr[-2000:]              # one scan failed -> non-zero exit
+    assert "broken: ERROR" in p.stdout and "STL" in p.stdout
+    assert "Traceback" not in p.stdout + p.stderr
+    assert "2 of 3 scans done" in p.stdout
+    for cid in ("case_010", "case_011"):
+        lm = json.loads((out / f"{cid}.landmarks.json").read_text())["landmarks"]
+        truth = json.loads(open(os.path.join(standard_dir, "cases", cid + ".json")).read())["landmarks"]
+        err = np.mean([np.linalg.norm(np.subtract(lm[n], truth[n])) for n in truth]) * 1000
+        assert err < 10.0
+        assert (out / f"{cid}.landmarks.csv").read_text().startswith("name,x,y,z,distance_to_scan")
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert [r["scan"] for r in rows] == ["broken", "case_010", "case_011"]
+    assert rows[0]["status"] == "error" and rows[0]["error"]
+    assert rows[1]["status"] == "ok" and float(rows[1]["seconds"]) > 0 and rows[1]["heel_x"]
+    assert (out / "results.blend").is_file()
+
+
+def test_batch_with_a_blend_template(tmp_path, standard_dir):
+    import bpy
+    from footlandmarks import convert
+    from footlandmarks.core.meshio import read_mesh
+    from footlandmarks.core.landmarks import read_landmarks
+    src = os.path.join(standard_dir, "source")
+    m = read_mesh(os.path.join(src, "template_2k.ply"))
+    tmpl = convert.object_from_numpy("my_template", m.vertices, m.faces, bpy.context.scene.collection)
+    convert.add_landmark_empties(tmpl, read_landmarks(os.path.join(src, "template_landmarks.json")),
+                                 bpy.context.scene.collection)
+    blend = tmp_path / "template.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    shutil.copy(os.path.join(standard_dir, "cases", "case_012.ply"), scans / "a.ply")
+    p = run_cli("batch", "--template", str(blend), "--scans", str(scans), "--out", str(tmp_path / "o"),
+                "--iterations", "3", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    assert (tmp_path / "o" / "a.landmarks.json").is_file()
+
+
+def test_batch_bad_template_is_a_clear_error(tmp_path):
+    p = run_cli("batch", "--template", str(tmp_path / "nope.ply"), "--scans", str(tmp_path),
+                "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert p.returncode == 2 and "template not found" in p.stderr and "Traceback" not in p.stderr
