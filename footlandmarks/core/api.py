@@ -45,7 +45,7 @@ class Result:
     fit_residual: float                  # mean distance from the fitted template points to the target
     iterations: int
     energy: float                        # final E_total (normalised frame) for the last correspondences
-    energy_trace: list
+    energy_trace: list                   # E_total at the end of each stiffness stage
     seconds: float
     stage_seconds: dict
     method: str

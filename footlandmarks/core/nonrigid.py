@@ -71,6 +71,13 @@ class _Batch:
     pe: np.ndarray       #   n_j - n_k
     agg: sp.csr_matrix   # (len(J), pairs) sums every pair into its owner
 
+    def __post_init__(self):
+        # the parts that never change, gathered once
+        self.jd = self.J[self.dl]                                  # node of each data pair
+        self.y = np.vstack([self.yd, self.se, np.zeros_like(self.pe)])
+        self.wt = np.ones(len(self.y))
+        self.nd = len(self.yd)
+
     def select(self, l: int) -> "_Batch":
         """The sub-batch of the batch's l-th node alone."""
         md, ms, mp = self.dl == l, self.sl == l, self.pl == l
@@ -98,6 +105,7 @@ class NodewiseSolver:
                                 (np.r_[np.arange(E), np.arange(E)], np.r_[self.ej, self.ek])),
                                shape=(E, K))                               # (T_j - T_k) per edge
         self.L = (self.D.T @ self.D).tocsr()
+        self._pair_index = None
         self._build_batches()
 
     # ------------------------------------------------------------------ structure
@@ -162,16 +170,20 @@ class NodewiseSolver:
           predicted: | T_j - (R_k (n_j - n_k) - (n_j - n_k) + T_k) |^2   (y = 0).
         """
         J = b.J
-        cur = (R[J][b.dl] @ b.yd[:, :, None])[:, :, 0] + T[J][b.dl]
+        cur = (R[b.jd] @ b.yd[:, :, None])[:, :, 0] + T[b.jd]
         xd = (c[b.vi] - Vd[b.vi]) / b.wv[:, None] + cur
         xs = b.se + T[b.sk]
         xp = (R[b.pk] @ b.pe[:, :, None])[:, :, 0] - b.pe + T[b.pk]
-        y = np.vstack([b.yd, b.se, np.zeros_like(xp)])
         x = np.vstack([xd, xs, xp])
-        wt = np.r_[alpha * rho[b.vi] * b.wv * b.wv, np.ones(len(xs) + len(xp))]
+        wt = b.wt
+        wt[:b.nd] = alpha * rho[b.vi] * b.wv * b.wv
+        y = b.y
         wx = wt[:, None] * x
-        cols = np.hstack([wt[:, None], wt[:, None] * y, wx,
-                          (wx[:, :, None] * y[:, None, :]).reshape(-1, 9)])
+        cols = np.empty((len(y), 16))
+        cols[:, 0] = wt
+        np.multiply(wt[:, None], y, out=cols[:, 1:4])
+        cols[:, 4:7] = wx
+        np.multiply(wx[:, :, None], y[:, None, :], out=cols[:, 7:16].reshape(-1, 3, 3))
         s = b.agg @ cols
         Wsum = s[:, 0:1]
         mu_y = s[:, 1:4] / Wsum
@@ -202,15 +214,26 @@ class NodewiseSolver:
         Updates T in place and returns the new deformed points. The exact
         minimiser over T, so E never rises.
         """
-        nodes, idx = self.g.nodes, self.blend.idx
+        nodes, idx, w = self.g.nodes, self.blend.idx, self.blend.w
         local = self.V[:, None, :] - nodes[idx]
-        base = np.einsum("nk,nka->na", self.blend.w,
-                         np.einsum("nkab,nkb->nka", R[idx], local) + nodes[idx])
+        base = np.einsum("nk,nka->na", w, np.einsum("nkab,nkb->nka", R[idx], local) + nodes[idx])
         b = self.e - np.einsum("eab,eb->ea", R[self.ej], self.e)
-        Wr = self.W.multiply(rho[:, None]).tocsr()
-        M = (self.L + alpha * (self.W.T @ Wr)).toarray()
-        M[np.diag_indices_from(M)] += ridge * max(1.0, float(np.trace(M)) / len(M))
-        rhs = self.D.T @ b + alpha * (Wr.T @ (c - base))
+        K = self.g.n_nodes
+        if self._pair_index is None:
+            # each point adds rho_i w_ij w_il at (j, l): fixed positions, only the values change
+            self._pair_index = (idx[:, :, None] * K + idx[:, None, :]).ravel()
+            self._pair_w = (w[:, :, None] * w[:, None, :]).reshape(len(w), -1)
+            self._L_dense = self.L.toarray()
+        WtW = np.bincount(self._pair_index, weights=(rho[:, None] * self._pair_w).ravel(),
+                          minlength=K * K).reshape(K, K)
+        M = self._L_dense + alpha * WtW
+        M[np.diag_indices_from(M)] += ridge * max(1.0, float(np.trace(M)) / K)
+        rw = rho[:, None] * w                                               # (n, k)
+        rhs = self.D.T @ b
+        resid = c - base
+        for a in range(3):
+            rhs[:, a] += alpha * np.bincount(idx.ravel(), weights=(rw * resid[:, a:a + 1]).ravel(),
+                                             minlength=K)
         T[:] = sla.cho_solve(sla.cho_factor(M, lower=False, check_finite=False), rhs,
                              check_finite=False)
-        return base + self.W @ T
+        return base + np.einsum("nk,nka->na", w, T[idx])

@@ -30,9 +30,10 @@ class Stage:
 
 @dataclass
 class FitTrace:
-    energy: list = field(default_factory=list)        # E_total after each iteration's solve
+    energy: list = field(default_factory=list)        # E_total at the end of each stage
     residual: list = field(default_factory=list)      # mean forward distance at each iteration
     iterations: int = 0
+    stage_iterations: list = field(default_factory=list)
 
 
 def blended_normals(N: np.ndarray, blend: Blend, R: np.ndarray) -> np.ndarray:
@@ -60,6 +61,7 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
     total = sum(s.iterations for s in stages)
     done = 0
     for stage in stages:
+        n_it = 0
         for _ in range(stage.iterations):
             Nd = blended_normals(N, blend, R) if N is not None else None
             tree_d = cKDTree(Vd) if stage.matching.reverse > 0 else None
@@ -69,12 +71,15 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
                 Vd = solver.solve_translations(R, T, c, rho, stage.alpha)
             for _ in range(stage.sweeps):
                 solver.sweep(R, T, Vd, c, rho, stage.alpha)
-            trace.energy.append(solver.energy(R, T, c, rho, stage.alpha, Vd)[0])
             trace.residual.append(float(np.mean(d)))
             trace.iterations += 1
+            n_it += 1
             done += 1
             if progress is not None:
                 progress(done / total)
             if float(np.max(np.abs(Vd - before))) < tol:
                 break
+        # the energy the solver minimised, for this stage's last correspondences
+        trace.energy.append(solver.energy(R, T, c, rho, stage.alpha, Vd)[0])
+        trace.stage_iterations.append(n_it)
     return R, T, trace, solver

@@ -61,7 +61,7 @@ def test_result_carries_diagnostics(template_2k, standard_dir):
     assert r.deformed_vertices.shape == V.shape
     assert set(r.landmark_distance) == set(lm)
     assert all(d >= 0 for d in r.landmark_distance.values())
-    assert r.iterations > 0 and np.isfinite(r.energy) and len(r.energy_trace) == r.iterations
+    assert r.iterations > 0 and np.isfinite(r.energy) and len(r.energy_trace) == 3   # one per stage
     assert r.seconds > 0 and {"rigid", "nonrigid"} <= set(r.stage_seconds)
     assert r.fit_residual < 0.003                       # metres: under 3 mm
     assert np.allclose(r.transform.R @ r.transform.R.T, np.eye(3), atol=1e-9)
