@@ -139,8 +139,12 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         report(0.15, "deformation graph")
-        graph = build_graph(Y, opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling, rng,
-                            weighting=opts.weighting)
+        # nodes are sampled from at most 10k evenly spread vertices: the same cover, 4x less
+        # farthest-point work on a 44k template
+        pool = even_subsample(Y, 10000, rng) if len(Y) > 12000 else np.arange(len(Y))
+        graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
+                            rng, weighting=opts.weighting)
+        graph.node_vertex = pool[graph.node_vertex]
         fit_idx = np.arange(len(Y))
         if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
             fit_idx = even_subsample(Y, opts.max_fit_points, rng)

@@ -163,3 +163,46 @@ def test_panel_and_settings_registered():
     assert hasattr(bpy.types, "FOOTLM_PT_main") and hasattr(bpy.types, "FOOTLM_PT_landmarks")
     s = bpy.context.scene.footlandmarks
     assert s.preset == 'OURS' and s.n_nodes == 500 and s.k == 10 and s.alpha == 2000.0
+
+
+class _Recorder:
+    """A stand-in for UILayout that accepts every call, so draw() runs headless."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __getattr__(self, name):
+        def call(*args, **kwargs):
+            self.calls.append((name, args, kwargs))
+            return _Recorder() if name in ("row", "column", "box", "split") else _OpProps()
+        return call
+
+
+class _OpProps:
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+
+
+def test_panels_draw_without_errors(scene_with_find):
+    tmpl, scan, _ = scene_with_find
+    s = bpy.context.scene.footlandmarks
+    s.template, s.target = tmpl, scan
+    bpy.context.view_layer.objects.active = tmpl
+    for cls in (bpy.types.FOOTLM_PT_main, bpy.types.FOOTLM_PT_landmarks):
+        panel = type("P", (), {"layout": _Recorder()})()
+        cls.draw(panel, bpy.context)
+        assert panel.layout.calls
+
+
+def test_panel_pickers_offer_meshes_only(scene_with_find, addon):
+    import sys
+    tmpl, scan, _ = scene_with_find
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    bpy.context.scene.collection.objects.link(cam)
+    props = sys.modules[addon + ".props"]
+    assert props._is_mesh(None, tmpl) and not props._is_mesh(None, cam)
+    # a script can still assign anything; predict then says what is wrong
+    s = bpy.context.scene.footlandmarks
+    s.template, s.target = tmpl, cam
+    with pytest.raises(RuntimeError, match="not a mesh"):
+        bpy.ops.footlandmarks.predict()
