@@ -17,6 +17,10 @@ def _options(a) -> Options:
             changes[name] = v
     if a.snap:
         changes["snap_landmarks"] = True
+    if a.side:
+        changes["side"] = a.side
+    if a.template_side:
+        changes["template_side"] = a.template_side
     return opts.replace(**changes).validate()
 
 
@@ -33,6 +37,10 @@ def main(argv=None) -> int:
     g.add_argument("--iterations", type=int, help="ICP iterations per stiffness stage")
     g.add_argument("--seed", type=int)
     g.add_argument("--snap", action="store_true", help="project landmarks onto the scan surface")
+    g.add_argument("--side", choices=["auto", "same", "mirrored"],
+                   help="left/right: detect (default), same as the template, or mirrored")
+    g.add_argument("--template-side", choices=["left", "right"],
+                   help="the template's side, so the scan's side is reported as left/right")
     b = sub.add_parser("batch", parents=[common], help="landmarks for every scan in a folder")
     b.add_argument("--template", required=True, help=".blend with an annotated template, or PLY/OBJ/STL")
     b.add_argument("--landmarks", help="landmarks of a mesh-file template (JSON or CSV)")

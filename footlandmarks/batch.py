@@ -107,19 +107,30 @@ def predict_file(template, scan_path: str, options, keep: bool):
             _remove(scan)
         raise
     r = made["result"]
+    summ = r.summary()
     row = {"scan": name, "status": "ok", "error": "", "seconds": round(time.perf_counter() - t0, 3),
-           "iterations": r.iterations, "fit_residual": r.fit_residual, "scale": r.scale,
+           "side": summ["side"], "side_margin": summ["side_margin"], "iterations": r.iterations,
+           "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
            "energy": r.energy, "warnings": " | ".join(r.warnings)}
     for n in r.names:
         p = r.landmarks[n]
         row.update({f"{n}_x": p[0], f"{n}_y": p[1], f"{n}_z": p[2],
-                    f"{n}_distance": r.landmark_distance[n]})
+                    f"{n}_distance": r.landmark_distance[n], f"{n}_in_scan": int(r.landmark_in_scan[n])})
     if not keep:
         for ob in list(made["collection"].objects):
             _remove(ob)
         bpy.data.collections.remove(made["collection"])
         _remove(scan)
-    return row, r.landmarks, r.landmark_distance
+    return row, r
+
+
+def write_result_files(out_dir, name, r, **extra):
+    """<name>.landmarks.json (with diagnostics) and <name>.landmarks.csv for one result."""
+    write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), r.landmarks,
+                         distance_to_scan=r.landmark_distance, in_scan=r.landmark_in_scan,
+                         fit=r.summary(), **extra)
+    write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), r.landmarks,
+                        {"distance_to_scan": r.landmark_distance, "in_scan": r.landmark_in_scan})
 
 
 def _remove(ob):
@@ -143,11 +154,8 @@ def run_batch(template_path, landmarks_path, scan_dir, out_dir, options, save_bl
     for path in scans:
         name = os.path.splitext(os.path.basename(path))[0]
         try:
-            row, lm, dist = predict_file(template, path, options, keep=save_blend)
-            write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), lm,
-                                 distance_to_scan=dist, scan=os.path.basename(path))
-            write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), lm,
-                                {"distance_to_scan": dist})
+            row, r = predict_file(template, path, options, keep=save_blend)
+            write_result_files(out_dir, name, r, scan=os.path.basename(path))
             print(f"{name}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}", file=stream)
         except Exception as e:        # one bad scan never ends the batch
             from .operators import UserError
@@ -210,6 +218,8 @@ def run_demo(out_dir: str, options, stream=sys.stdout) -> int:
     from .operators import run_prediction
     sh = shared_dir()
     find_dir = os.path.join(sh, "data", "find_template")
+    if options.template_side is None:
+        options = options.replace(template_side="left")      # the FIND template is a left foot
     bpy.ops.wm.read_homefile(use_empty=True)
     t = read_mesh(os.path.join(find_dir, "template.obj"))
     col = bpy.context.scene.collection
@@ -230,11 +240,9 @@ def run_demo(out_dir: str, options, stream=sys.stdout) -> int:
         made = run_prediction(bpy.context, template, scan, options)
         dt = time.perf_counter() - t0
         r = made["result"]
-        write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), r.landmarks,
-                             distance_to_scan=r.landmark_distance)
-        write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), r.landmarks,
-                            {"distance_to_scan": r.landmark_distance})
-        line = f"{name:24s} {dt:5.1f} s  fit residual {r.fit_residual * 1000:.2f} mm"
+        write_result_files(out_dir, name, r, scan=os.path.basename(path))
+        side = r.target_side or r.side
+        line = f"{name:24s} {dt:5.1f} s  side {side:5s}  fit residual {r.fit_residual * 1000:.2f} mm"
         if truth_path:
             with open(truth_path) as f:
                 truth = json.load(f)

@@ -83,12 +83,14 @@ def run_prediction(context, template, target, options, progress=None) -> dict:
         raise UserError(str(e)) from None
     col = convert.new_collection(f"Landmarks {target.name}")
     dist = result.landmark_distance
-    empties = convert.add_landmark_empties(target, result.landmarks, col,
-                                           extra={"distance_to_scan": dist})
+    empties = convert.add_landmark_empties(target, result.landmarks, col, extra={
+        "distance_to_scan": dist, "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()}})
     fit = convert.add_fit_object(f"{template.name}_fit_{target.name}", V, result.deformed_vertices, F, col)
     summary = result.summary()
-    for key in ("iterations", "energy", "fit_residual", "scale", "seconds"):
+    for key in ("iterations", "energy", "fit_residual", "coverage", "scale", "seconds", "side_margin"):
         fit["footlandmarks_" + key] = float(summary[key])
+    fit["footlandmarks_side"] = summary["side"]
+    fit["footlandmarks_warnings"] = "\n".join(result.warnings)
     fit["footlandmarks_template"] = template.name
     fit["footlandmarks_target"] = target.name
     col["footlandmarks_target"] = target.name
@@ -130,9 +132,11 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         worst = max(r.landmark_distance.values())
         for w in r.warnings:
             self.report({'WARNING'}, w)
+        side = "mirrored template (opposite foot)" if r.side == "mirrored" else "same side as template"
         self.report({'INFO'}, f"Predicted {len(r.names)} landmarks on '{target.name}' in "
-                              f"{time.perf_counter() - t0:.1f} s (fit residual {r.fit_residual:.4g}, "
-                              f"farthest landmark {worst:.4g} from the scan, in scene units)")
+                              f"{time.perf_counter() - t0:.1f} s: {side}, fit residual "
+                              f"{r.fit_residual:.4g}, farthest landmark {worst:.4g} from the scan "
+                              "(scene units)")
         return {'FINISHED'}
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import bpy
 
 from . import convert
+from .props import copy_options
 
 
 class FOOTLM_PT_main(bpy.types.Panel):
@@ -21,10 +22,14 @@ class FOOTLM_PT_main(bpy.types.Panel):
         col.prop(s, "target")
         box = layout.box()
         box.prop(s, "preset")
-        row = box.row(align=True)
+        box.prop(s, "side")
+        box.prop(s, "customize")
+        sub = box.column(align=True)
+        sub.enabled = s.customize
+        row = sub.row(align=True)
         row.prop(s, "n_nodes")
         row.prop(s, "k")
-        row = box.row(align=True)
+        row = sub.row(align=True)
         row.prop(s, "alpha")
         row.prop(s, "iterations")
         box.prop(s, "snap")
@@ -34,8 +39,7 @@ class FOOTLM_PT_main(bpy.types.Panel):
         op = row.operator("footlandmarks.predict", icon='EMPTY_AXIS')
         if s.template is not None and s.target is not None:
             op.template, op.target = s.template.name, s.target.name
-            for name in ("preset", "n_nodes", "k", "alpha", "iterations", "snap"):
-                setattr(op, name, getattr(s, name))
+            copy_options(s, op)
 
 
 class FOOTLM_PT_landmarks(bpy.types.Panel):

@@ -18,36 +18,49 @@ def _is_mesh(self, obj):
     return obj is not None and obj.type == 'MESH'
 
 
+_OURS = Options()
+
+
 class RegistrationOptions:
     """Mix-in: the options a user may change, on the operator and on the scene settings."""
 
     preset: EnumProperty(name="Method", items=PRESETS, default='OURS',
                          description="Registration settings to start from")
-    n_nodes: IntProperty(name="Nodes", default=500, min=8, soft_max=2000,
+    customize: BoolProperty(name="Custom Settings", default=False,
+                            description="Use the values below instead of the method's own")
+    n_nodes: IntProperty(name="Nodes", default=_OURS.n_nodes, min=8, soft_max=2000,
                          description="Deformation graph nodes sampled on the template")
-    k: IntProperty(name="Neighbours", default=10, min=1, max=32,
+    k: IntProperty(name="Neighbours", default=_OURS.k, min=1, max=32,
                    description="Nodes that move each vertex and landmark")
-    alpha: FloatProperty(name="Alpha", default=2000.0, min=1e-3, soft_max=1e5,
+    alpha: FloatProperty(name="Alpha", default=_OURS.alpha, min=1e-3, soft_max=1e5,
                          description="Weight of the data term against smoothness "
                                      "(normalised frame, so independent of units)")
-    iterations: IntProperty(name="Iterations", default=0, min=0, soft_max=100,
-                            description="ICP iterations per stiffness stage (0 = the method's default)")
+    iterations: IntProperty(name="Iterations", default=_OURS.iterations, min=1, soft_max=100,
+                            description="ICP iterations per stiffness stage")
     snap: BoolProperty(name="Snap to Scan", default=False,
                        description="Project each predicted landmark onto the scan surface")
+    side: EnumProperty(name="Side", default='AUTO', items=[
+        ('AUTO', "Detect", "Detect whether the scan is the template's side or the mirror image"),
+        ('SAME', "Same as Template", "The scan is the same foot (left/right) as the template"),
+        ('MIRRORED', "Opposite", "The scan is the other foot: mirror the template")],
+        description="Left/right handling")
+
+
+OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side")
 
 
 def to_options(p) -> Options:
     """An Options from any RegistrationOptions holder (operator or scene settings)."""
     opts = Options.preset("paper" if p.preset == 'PAPER' else "ours")
-    changes = dict(n_nodes=int(p.n_nodes), k=int(p.k), alpha=float(p.alpha),
-                   snap_landmarks=bool(p.snap))
-    if p.iterations > 0:
-        changes["iterations"] = int(p.iterations)
+    changes = dict(snap_landmarks=bool(p.snap), side=p.side.lower())
+    if p.customize:
+        changes.update(n_nodes=int(p.n_nodes), k=int(p.k), alpha=float(p.alpha),
+                       iterations=int(p.iterations))
     return opts.replace(**changes)
 
 
 def copy_options(src, dst) -> None:
-    for name in ("preset", "n_nodes", "k", "alpha", "iterations", "snap"):
+    for name in OPTION_PROPS:
         setattr(dst, name, getattr(src, name))
 
 

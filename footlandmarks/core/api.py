@@ -4,10 +4,12 @@
     result = predict_landmarks(V, {"heel": [x, y, z], ...}, scan_points)
     result.landmarks["heel"]        # in the scan's coordinates and units
 
-Pipeline (normalised frames throughout, answers in the target's frame):
-multi-start rigid CPD with scale -> (ours) affine CPD -> deformation graph
-fitted by non-rigid ICP with a stiff-to-soft schedule -> landmarks moved by
-the graph. ``method="icp"`` and ``method="cpd"`` run the paper's baselines
+Pipeline: both sets normalised (unit robust bounding-box diagonal) -> rigid
+CPD with scale from several starts, for the template and (side="auto") its
+mirror image -> the scan is mapped into the template's normalised frame, where
+everything after runs -> (ours) affine CPD -> deformation graph fitted by
+non-rigid ICP, stiff to soft -> landmarks moved by the graph, mapped back to
+the scan's frame. ``method="icp"`` / ``"cpd"`` run the paper's baselines
 through the same inputs and the same result type.
 """
 from __future__ import annotations
@@ -22,14 +24,17 @@ from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
-from .geometry import (Similarity, closest_points_on_mesh, even_subsample,
-                       normalizing_similarity, point_cloud_normals, subsample, vertex_normals)
+from .geometry import (Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
+                       point_cloud_normals, subsample, vertex_normals)
 from .graph import build_graph, deform
 from .options import Options
 from .registration import Stage, fit_graph
-from .rigid import cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd, pca_starts, symmetric_fit_score
+from .rigid import (cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd, pca_starts,
+                    symmetric_fit_score)
 
 METHODS = ("graph", "icp", "cpd")
+MIRROR = np.diag([-1.0, 1.0, 1.0])   # any reflection will do: the rigid stage finds the rotation
+SIDE_MARGIN = 0.1                    # CPD log-likelihood gap (per point) below which the side is uncertain
 
 
 @dataclass
@@ -39,10 +44,15 @@ class Result:
     names: list
     landmark_array: np.ndarray           # (m, 3), row i is names[i]
     deformed_vertices: np.ndarray        # the whole template, fitted onto the target
-    transform: Similarity                # rigid stage: template -> target (scale, rotation, translation)
+    transform: Similarity                # rigid stage, template -> target; det(R) = -1 when mirrored
     affine: np.ndarray | None            # 4x4 of the affine stage in the target frame (ours), or None
     landmark_distance: dict              # name -> distance to the target surface
-    fit_residual: float                  # mean distance from the fitted template points to the target
+    landmark_in_scan: dict               # name -> False where the scan did not see that landmark
+    fit_residual: float                  # median distance from the fitted template points to the target
+    coverage: float                      # fraction of the template the scan covers
+    side: str                            # "same" as the template, or "mirrored"
+    target_side: str | None              # "left" / "right" when the template's side is given
+    side_margin: float                   # CPD log-likelihood gap between the two sides (auto only)
     iterations: int
     energy: float                        # final E_total (normalised frame) for the last correspondences
     energy_trace: list                   # E_total at the end of each stiffness stage
@@ -61,10 +71,11 @@ class Result:
         return float(self.transform.s)
 
     def summary(self) -> dict:
-        """Plain numbers for CSV/JSON writers."""
-        return {"method": self.method, "iterations": self.iterations, "energy": self.energy,
-                "fit_residual": self.fit_residual, "scale": self.scale, "seconds": self.seconds,
-                "warnings": list(self.warnings)}
+        """Plain values for CSV/JSON writers."""
+        return {"method": self.method, "side": self.target_side or self.side,
+                "side_margin": self.side_margin, "iterations": self.iterations,
+                "energy": self.energy, "fit_residual": self.fit_residual, "coverage": self.coverage,
+                "scale": self.scale, "seconds": self.seconds, "warnings": list(self.warnings)}
 
 
 def predict_landmarks(template_vertices, template_landmarks, target_points, *,
@@ -99,48 +110,38 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     rng = np.random.default_rng(opts.seed)
     timings = {}
 
-    # normalised frames: each set centred and scaled to unit bounding-box diagonal
-    nt = normalizing_similarity(V)
-    nx = normalizing_similarity(X)
+    nt, nx = normalizing_similarity(V), normalizing_similarity(X)
     Vn, Ln, Xn = nt.apply(V), nt.apply(L), nx.apply(X)
-    back = nx.inverse()
 
     t = time.perf_counter()
     report(0.0, "rigid alignment")
-    if method == "icp":
-        T, fit_score = _icp_baseline(Xn, Vn, rng)
-    else:
-        rig = multi_start_cpd(Xn, Vn, rng, w=opts.cpd_w, n_roll=opts.n_roll, n_fine=opts.cpd_points)
-        # CPD on subsets, with an outlier weight, leaves a small bias (scale shrinks a little);
-        # a trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
-        polish = even_subsample(Vn, 4000, rng)
-        T, _, _ = icp_scaled(Xn, Vn[polish], rig.transform, max_iter=30, trim=0.9)
-        fit_score = rig.score
+    T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng)
     timings["rigid"] = time.perf_counter() - t
-    Y, LY = T.apply(Vn), T.apply(Ln)
-    rigid_world = back.compose(T).compose(nt)
-    warnings = _scale_warnings(V, X, rigid_world)
+    # the working frame is the template's normalised (and, if so decided, mirrored) frame:
+    # the scan comes to the template, so every setting below means the same for any scan
+    M = MIRROR if mirrored else np.eye(3)
+    Vw, Lw = Vn @ M.T, Ln @ M.T
+    Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
+    Xw = T.inverse().apply(Xn)
+    to_world = nx.inverse().compose(T)
+    unit = to_world.s                                   # working-frame length -> scan units
+    rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
+    target = TargetSurface.build(Xw, FX)
 
     affine_world = None
     energy, trace, iterations = float("nan"), [], 0
-    target = None
+    Y, LY = Vw, Lw
     if method == "graph":
         if opts.affine:
             t = time.perf_counter()
             report(0.1, "affine alignment")
-            si, sx = even_subsample(Y, opts.cpd_points, rng), subsample(len(Xn), opts.cpd_points, rng)
-            aff, _, _ = cpd_affine(Xn[sx], Y[si], w=opts.cpd_w, max_iter=30,
-                                   sigma2=max(rig.cpd.sigma2 * 4.0, 1e-6))
-            aff = icp_affine_symmetric(Xn, Y[even_subsample(Y, 4000, rng)], aff)
-            Y, LY = aff.apply(Y), aff.apply(LY)
-            A4 = np.eye(4)
-            A4[:3, :3], A4[:3, 3] = aff.A, aff.t
-            affine_world = back.matrix() @ A4 @ np.linalg.inv(back.matrix())
+            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng)
+            W4 = to_world.matrix()
+            affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         report(0.15, "deformation graph")
-        # nodes are sampled from at most 10k evenly spread vertices: the same cover, 4x less
-        # farthest-point work on a 44k template
+        # nodes come from at most 10k evenly spread vertices: the same cover, less work at 44k
         pool = even_subsample(Y, 10000, rng) if len(Y) > 12000 else np.arange(len(Y))
         graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
                             rng, weighting=opts.weighting)
@@ -148,14 +149,11 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         fit_idx = np.arange(len(Y))
         if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
             fit_idx = even_subsample(Y, opts.max_fit_points, rng)
-        N = vertex_normals(Y, F) if F is not None else point_cloud_normals(Y)
-        target = TargetSurface.build(Xn, FX)
+        N = vertex_normals(Y, Fw) if Fw is not None else point_cloud_normals(Y)
         timings["graph"] = time.perf_counter() - t
         t = time.perf_counter()
-        stages = _stages(opts)
-        R, Tn, tr, solver = fit_graph(graph, Y[fit_idx], N[fit_idx], target, stages,
-                                      tol=opts.tol,
-                                      progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
+        R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts), tol=opts.tol,
+                                 progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
         timings["nonrigid"] = time.perf_counter() - t
         Yd = deform(Y, graph.blend(Y), graph.nodes, R, Tn)
         LYd = deform(LY, graph.blend(LY), graph.nodes, R, Tn)
@@ -164,36 +162,84 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     elif method == "cpd":
         t = time.perf_counter()
         report(0.2, "non-rigid CPD")
-        si, sx = subsample(len(Y), 800, rng), subsample(len(Xn), 1200, rng)
-        displace, iterations = cpd_nonrigid(Xn[sx], Y[si], w=opts.cpd_w, max_iter=80)
+        si, sx = subsample(len(Y), 800, rng), subsample(len(Xw), 1200, rng)
+        displace, iterations = cpd_nonrigid(Xw[sx], Y[si], w=opts.cpd_w, max_iter=80)
         Yd, LYd = displace(Y), displace(LY)
         timings["nonrigid"] = time.perf_counter() - t
-        fit_pts = Yd
+        fit_pts = Yd[even_subsample(Yd, 4000, rng)]
     else:
         Yd, LYd = Y, LY
-        fit_pts = Yd
+        fit_pts = Yd[even_subsample(Yd, 4000, rng)]
 
     t = time.perf_counter()
     report(0.95, "landmarks")
-    if target is None:
-        target = TargetSurface.build(Xn, FX)
     if opts.snap_landmarks:
-        LYd = _snap(LYd, target, Xn, FX)
-    dist_n = _surface_distance(LYd, target, Xn, FX)
-    resid = float(np.mean(target.tree.query(fit_pts)[0]))
+        LYd = _snap(LYd, target, Xw, FX)
+    diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
+    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit)
     timings["output"] = time.perf_counter() - t
     report(1.0, "done")
+    side = "mirrored" if mirrored else "same"
+    target_side = None
+    if opts.template_side is not None:
+        other = {"left": "right", "right": "left"}[opts.template_side]
+        target_side = other if mirrored else opts.template_side
     return Result(
-        names=names, landmark_array=back.apply(LYd), deformed_vertices=back.apply(Yd),
+        names=names, landmark_array=to_world.apply(LYd), deformed_vertices=to_world.apply(Yd),
         transform=rigid_world, affine=affine_world,
-        landmark_distance={n: float(d / nx.s) for n, d in zip(names, dist_n)},
-        fit_residual=resid / nx.s, iterations=int(iterations), energy=float(energy),
-        energy_trace=[float(e) for e in trace], seconds=time.perf_counter() - t_start,
-        stage_seconds=timings, method=method, options=opts, warnings=warnings)
+        landmark_distance={n: float(d * unit) for n, d in zip(names, diag["landmark_distance"])},
+        landmark_in_scan={n: bool(v) for n, v in zip(names, diag["in_scan"])},
+        fit_residual=diag["residual"] * unit, coverage=diag["coverage"], side=side,
+        target_side=target_side, side_margin=float(margin), iterations=int(iterations),
+        energy=float(energy), energy_trace=[float(e) for e in trace],
+        seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
+        warnings=warnings)
+
+
+# ----------------------------------------------------------------------------- stages
+
+def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
+    """(T template_n -> target_n, mirrored?, likelihood margin, CPD sigma^2).
+
+    side="auto" fits the template and its mirror image and keeps the likelier:
+    a right foot is a mirrored left foot, and the landmark names stay right
+    (the medial extreme of the mirror is still medial).
+    """
+    sides = {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
+    fits = {}
+    for mirrored in sides:
+        Vs = Vn @ MIRROR.T if mirrored else Vn
+        if method == "icp":
+            T, score = _icp_baseline(Xn, Vs, rng)
+            fits[mirrored] = (score, T, None)
+        else:
+            rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
+                                  n_fine=opts.cpd_points)
+            fits[mirrored] = (rig.cpd.objective, rig.transform, rig.cpd.sigma2)
+    mirrored = min(fits, key=lambda k: fits[k][0])
+    margin = abs(fits[True][0] - fits[False][0]) if len(fits) == 2 else float("nan")
+    _, T, sigma2 = fits[mirrored]
+    if method != "icp":
+        # CPD on subsets with an outlier weight leaves a small bias (scale a little low); a
+        # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
+        Vs = Vn @ MIRROR.T if mirrored else Vn
+        T, _, _ = icp_scaled(Xn, Vs[even_subsample(Vs, 4000, rng)], T, max_iter=30, trim=0.9)
+    return T, mirrored, margin, sigma2
+
+
+def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
+    """Affine CPD, then a symmetric affine ICP polish; returns moved points and the 4x4."""
+    si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
+    s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
+    aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=30, sigma2=s2)
+    aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, 4000, rng)], aff)
+    A4 = np.eye(4)
+    A4[:3, :3], A4[:3, 3] = aff.A, aff.t
+    return aff.apply(Vw), aff.apply(Lw), A4
 
 
 def _stages(opts: Options) -> list[Stage]:
-    m = Matching(tangential=opts.tangential, reverse=opts.reverse)
+    m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust)
     hybrid = opts.solver == "hybrid"
     return [Stage(opts.alpha * f, opts.iterations, m, translation_solves=hybrid)
             for f in opts.stiffness_schedule]
@@ -213,35 +259,68 @@ def _icp_baseline(Xn, Vn, rng):
     return best[1], best[0]
 
 
-def _scale_warnings(V, X, T) -> list[str]:
-    out = []
+# ----------------------------------------------------------------------------- diagnostics
+
+def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
+    """Distances to the scan, which landmarks the scan saw, residual and coverage (working frame)."""
+    dist = _surface_distance(LYd, target, Xw, FX)
+    d_fit = target.tree.query(fit_pts)[0]
+    d_rev = cKDTree(fit_pts).query(Xw)[0]
+    # "near the scan": within a few times how far scan points are from the fit, and never
+    # tighter than the scan's own sampling
+    near = max(4.0 * float(np.median(d_rev)), 2.5 * target.spacing)
+    return {"landmark_distance": dist, "in_scan": dist <= near,
+            "residual": float(np.median(d_fit)), "coverage": float(np.mean(d_fit <= near)),
+            "near": near, "spacing": target.spacing}
+
+
+def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit) -> list[str]:
+    out = _unit_warnings(V, X)
+    if not 0.7 <= T.s <= 1.45:
+        out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's size: is it a "
+                   "whole foot, and the right template? Check the fit before trusting the landmarks")
+    if opts.side == "auto" and np.isfinite(margin) and margin < SIDE_MARGIN:
+        out.append(f"left/right is uncertain (likelihood gap {margin:.3f}); took the "
+                   f"{'mirrored' if mirrored else 'same'} side. Set the side if you know it")
+    if diag["coverage"] < 0.6:
+        out.append(f"the scan covers only {100 * diag['coverage']:.0f}% of the template (a partial "
+                   "scan?); landmarks outside it are flagged")
+    if diag["residual"] > 4.0 * diag["spacing"] + 0.004:
+        out.append(f"the fit looks poor: median distance to the scan {diag['residual'] * unit:.3g} "
+                   "(scan units), far above the scan's point spacing")
+    missing = [n for n, ok in zip(names, diag["in_scan"]) if not ok]
+    if missing:
+        out.append(f"{len(missing)} landmark(s) lie outside the scanned region: {', '.join(missing)}")
+    return out
+
+
+def _unit_warnings(V, X) -> list[str]:
     size_t = float(np.linalg.norm(V.max(0) - V.min(0)))
     size_x = float(np.linalg.norm(X.max(0) - X.min(0)))
     ratio = size_x / size_t
     for factor, label in ((1000.0, "metres vs millimetres"), (100.0, "metres vs centimetres"),
                           (10.0, "centimetres vs millimetres")):
         if 0.5 * factor < ratio < 2.0 * factor or 0.5 / factor < ratio < 2.0 / factor:
-            out.append(f"the scan is about {ratio if ratio > 1 else 1 / ratio:.0f}x "
-                       f"{'larger' if ratio > 1 else 'smaller'} than the template "
-                       f"({label}?); results are in the scan's units")
-            break
-    return out
+            return [f"the scan is about {ratio if ratio > 1 else 1 / ratio:.0f}x "
+                    f"{'larger' if ratio > 1 else 'smaller'} than the template ({label}?); "
+                    "handled, and results are in the scan's units"]
+    return []
 
 
-def _surface_distance(P, target: TargetSurface, Xn, FX):
+def _surface_distance(P, target: TargetSurface, Xw, FX):
     if FX is not None:
-        return closest_points_on_mesh(Xn, FX, P, tree=target.tree)[1]
+        return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[1]
     d, j = target.tree.query(P)
-    r = P - Xn[j]
+    r = P - Xw[j]
     dn = np.abs(np.einsum("ij,ij->i", r, target.normals[j]))
     tangential = np.sqrt(np.maximum(d * d - dn * dn, 0.0))
     # within the local sample spacing the tangent plane is the better surface estimate
     return np.where(tangential < 2.0 * target.spacing, dn, d)
 
 
-def _snap(P, target: TargetSurface, Xn, FX):
+def _snap(P, target: TargetSurface, Xw, FX):
     if FX is not None:
-        return closest_points_on_mesh(Xn, FX, P, tree=target.tree)[0]
+        return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[0]
     d, j = target.tree.query(P)
     nrm = target.normals[j]
-    return P - np.einsum("ij,ij->i", P - Xn[j], nrm)[:, None] * nrm
+    return P - np.einsum("ij,ij->i", P - Xw[j], nrm)[:, None] * nrm

@@ -53,36 +53,47 @@ class Matching:
 
     tangential: float = 1.0       # 1 = point-to-point (paper); 0 = pure point-to-plane
     reverse: float = 0.0          # weight of target -> template pairs (0 = paper)
-    nu: float | None = None       # Welsch scale in the normalised frame; None = no robust weights
-    max_distance: float | None = None
-    max_angle_deg: float | None = None
+    robust: bool = False          # Welsch weights with an adaptive scale, and the facing test
+    nu_factor: float = 3.0        # robust: nu = nu_factor x median scan -> template distance
+    max_angle_deg: float = 60.0   # robust: forward pairs whose normals differ more are dropped
 
 
 def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface, m: Matching,
                     tree_d: cKDTree | None = None):
     """Targets c (n, 3) and weights rho (n,) for the deformed template points Vd.
 
-    Nd: unit normals of the deformed template points (needed for the angle test
-    and point-to-plane in the reverse direction); may be None.
-    Returns (c, rho, stats) where stats holds the forward distances.
+    Nd: unit normals of the deformed template points (for the facing test and
+    point-to-plane in the reverse direction); may be None.
+
+    Robust mode scales its Welsch kernel by the scan -> template distances: every
+    scan point is real surface (bar a few outliers), so their median says how
+    well the fit is doing even when the scan covers only part of the template,
+    where the template -> scan distances would be dominated by the unseen part.
+    Returns (c, rho, forward distances, nu or None).
     """
     n = len(Vd)
     d, j = target.tree.query(Vd)
     x = target.points[j]
     rho = np.ones(n)
-    if m.nu is not None:
-        rho *= np.exp(-(d * d) / (2.0 * m.nu * m.nu))
-    if m.max_distance is not None:
-        rho[d > m.max_distance] = 0.0
-    if m.max_angle_deg is not None and Nd is not None:
-        cos = np.einsum("ij,ij->i", Nd, target.normals[j])
-        if not target.oriented:
-            cos = np.abs(cos)
-        rho[cos < np.cos(np.radians(m.max_angle_deg))] = 0.0
+    nu = None
+    rev = None
+    if m.reverse > 0 or m.robust:
+        tree_d = tree_d or cKDTree(Vd)
+        rev = tree_d.query(target.points)
+    if m.robust:
+        nu = max(m.nu_factor * float(np.median(rev[0])), 1.5 * target.spacing)
+        rho *= np.exp(-(d * d) / (2.0 * nu * nu))
+        if Nd is not None:
+            rho[_facing_cos(Nd, target.normals[j], target.oriented) < np.cos(np.radians(m.max_angle_deg))] = 0.0
     c = _to_plane(Vd, x, target.normals[j], m.tangential)
     if m.reverse > 0:
-        c, rho = _add_reverse(Vd, Nd, c, rho, target, m, tree_d)
-    return c, rho, d
+        c, rho = _add_reverse(Vd, Nd, c, rho, target, m, rev, nu)
+    return c, rho, d, nu
+
+
+def _facing_cos(a, b, oriented):
+    cos = np.einsum("ij,ij->i", a, b)
+    return cos if oriented else np.abs(cos)
 
 
 def _to_plane(v, x, nrm, lam):
@@ -94,24 +105,16 @@ def _to_plane(v, x, nrm, lam):
     return v + rn + lam * (r - rn)
 
 
-def _add_reverse(Vd, Nd, c, rho, target, m, tree_d):
+def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu):
     """Fold the target->template pairs into each template point's (c, rho).
 
     sum over pairs of rho|v - x|^2 equals (sum rho) |v - weighted mean x|^2 + const,
     so any number of pairs per template point stays one weighted target.
     """
-    tree_d = tree_d or cKDTree(Vd)
-    d, i = tree_d.query(target.points)
+    d, i = rev
     wr = np.full(len(i), m.reverse)
-    if m.nu is not None:
-        wr *= np.exp(-(d * d) / (2.0 * m.nu * m.nu))
-    if m.max_distance is not None:
-        wr[d > m.max_distance] = 0.0
-    if m.max_angle_deg is not None and Nd is not None:
-        cos = np.einsum("ij,ij->i", Nd[i], target.normals)
-        if not target.oriented:
-            cos = np.abs(cos)
-        wr[cos < np.cos(np.radians(m.max_angle_deg))] = 0.0
+    if nu is not None:
+        wr *= np.exp(-(d * d) / (2.0 * nu * nu))
     xr = target.points
     if Nd is not None and m.tangential < 1.0:
         xr = _to_plane(Vd[i], xr, Nd[i], m.tangential)

@@ -42,13 +42,18 @@ class Similarity:
 
 
 def normalizing_similarity(X: np.ndarray) -> Similarity:
-    """Centre at the centroid and scale to unit bounding-box diagonal.
+    """Centre at the median and scale to unit (robust) bounding-box diagonal.
 
-    The whole registration runs in this frame, so alpha, sigma and distance
-    thresholds mean the same for metres and millimetres.
+    The box spans the 0.5 and 99.5 percentiles per axis, so a few stray points
+    (a scanner's outliers) do not shrink the foot. Registration runs in such a
+    frame, so alpha, sigma and distance thresholds mean the same for metres
+    and millimetres.
     """
-    c = X.mean(axis=0)
-    diag = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    c = np.median(X, axis=0)
+    lo, hi = np.percentile(X, [0.5, 99.5], axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    if not diag > 0:
+        diag = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
     return Similarity(1.0 / diag, np.eye(3), -c / diag)
 
 

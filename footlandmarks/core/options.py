@@ -11,14 +11,14 @@ from dataclasses import asdict, dataclass, fields, replace
 @dataclass(frozen=True)
 class Options:
     # --- deformation graph (the paper: 500 nodes, k = 10, random sampling)
-    n_nodes: int = 500
+    n_nodes: int = 300               # (paper: 500) fewer nodes, smoother fit, as accurate
     k: int = 10                       # nodes blended per vertex / landmark
     graph_neighbors: int = 32         # smoothness neighbours per node (paper: 10, the k nearest)
     node_sampling: str = "fps"        # "fps" (ours) or "random" (paper)
     weighting: str = "inverse"        # "inverse" 1/d (paper) or "sumner" (1 - d/d_max)^2
     # --- energy and solver (the paper: alpha = 2000, node-wise closed form)
     alpha: float = 2000.0             # final data weight; normalised frame, so unit-independent
-    stiffness_schedule: tuple = (0.001, 0.0025, 0.01, 0.05, 0.25, 1.0)
+    stiffness_schedule: tuple = (0.001, 0.005, 0.05, 0.25, 1.0)
                                       # alpha multipliers, stiff to soft ((1.0,) = paper)
     iterations: int = 8               # ICP iterations per stiffness stage
     solver: str = "hybrid"            # "hybrid" (sweeps + exact global translations) or "nodewise" (paper)
@@ -28,7 +28,11 @@ class Options:
     # --- correspondences (the paper: closest point, point-to-point)
     tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
     reverse: float = 1.0              # weight of scan -> template pairs (0 = paper)
+    robust: bool = True               # Welsch-weighted pairs + facing test (outliers, partial scans)
     # --- initial alignment
+    side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
+                                      # "same" as the template (paper), or "mirrored"
+    template_side: str | None = None  # "left" / "right": the template's side, to name the scan's
     affine: bool = True               # affine CPD after the rigid CPD (ours)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the rigid (fine) and affine CPD
@@ -40,9 +44,9 @@ class Options:
     @staticmethod
     def paper(**overrides) -> "Options":
         """The method as published: random nodes, one stiffness, closest points, node-wise solver."""
-        base = Options(graph_neighbors=10, node_sampling="random", weighting="inverse", stiffness_schedule=(1.0,), iterations=30,
+        base = Options(n_nodes=500, graph_neighbors=10, node_sampling="random", weighting="inverse", stiffness_schedule=(1.0,), iterations=30,
                        solver="nodewise", max_fit_points=None, tangential=1.0, reverse=0.0,
-                       affine=False, snap_landmarks=False)
+                       affine=False, snap_landmarks=False, robust=False, side="same")
         return replace(base, **overrides)
 
     @staticmethod
@@ -86,6 +90,10 @@ class Options:
             problems.append("reverse must be >= 0")
         if not 0.0 <= self.cpd_w < 1.0:
             problems.append("cpd_w must be within [0, 1)")
+        if self.side not in ("auto", "same", "mirrored"):
+            problems.append("side must be 'auto', 'same' or 'mirrored'")
+        if self.template_side not in (None, "left", "right"):
+            problems.append("template_side must be 'left', 'right' or None")
         if self.cpd_points < 50:
             problems.append("cpd_points must be at least 50")
         if self.max_fit_points is not None and self.max_fit_points < 10:

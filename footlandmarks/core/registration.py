@@ -34,6 +34,7 @@ class FitTrace:
     residual: list = field(default_factory=list)      # mean forward distance at each iteration
     iterations: int = 0
     stage_iterations: list = field(default_factory=list)
+    nu: float | None = None                           # last robust kernel scale
 
 
 def blended_normals(N: np.ndarray, blend: Blend, R: np.ndarray) -> np.ndarray:
@@ -64,14 +65,15 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
         n_it = 0
         for _ in range(stage.iterations):
             Nd = blended_normals(N, blend, R) if N is not None else None
-            tree_d = cKDTree(Vd) if stage.matching.reverse > 0 else None
-            c, rho, d = correspondences(Vd, Nd, target, stage.matching, tree_d)
+            tree_d = cKDTree(Vd) if (stage.matching.reverse > 0 or stage.matching.robust) else None
+            c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d)
             before = Vd.copy()
             if stage.translation_solves:
                 Vd = solver.solve_translations(R, T, c, rho, stage.alpha)
             for _ in range(stage.sweeps):
                 solver.sweep(R, T, Vd, c, rho, stage.alpha)
             trace.residual.append(float(np.mean(d)))
+            trace.nu = nu
             trace.iterations += 1
             n_it += 1
             done += 1

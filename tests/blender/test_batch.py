@@ -37,7 +37,7 @@ def test_batch_three_scans_one_broken(tmp_path, standard_dir):
         truth = json.loads(open(os.path.join(standard_dir, "cases", cid + ".json")).read())["landmarks"]
         err = np.mean([np.linalg.norm(np.subtract(lm[n], truth[n])) for n in truth]) * 1000
         assert err < 10.0
-        assert (out / f"{cid}.landmarks.csv").read_text().startswith("name,x,y,z,distance_to_scan")
+        assert (out / f"{cid}.landmarks.csv").read_text().startswith("name,x,y,z,distance_to_scan,in_scan")
     rows = list(csv.DictReader(open(out / "summary.csv")))
     assert [r["scan"] for r in rows] == ["broken", "case_010", "case_011"]
     assert rows[0]["status"] == "error" and rows[0]["error"]

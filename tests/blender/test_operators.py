@@ -9,7 +9,7 @@ import bpy
 from tests.blender.conftest import annotate, make_object, mesh_bytes
 from tests.conftest import load_case
 
-FAST = dict(iterations=4)
+FAST = dict(customize=True, iterations=4)
 
 
 @pytest.fixture
@@ -162,7 +162,9 @@ def test_landmark_id_falls_back_to_the_empty_name():
 def test_panel_and_settings_registered():
     assert hasattr(bpy.types, "FOOTLM_PT_main") and hasattr(bpy.types, "FOOTLM_PT_landmarks")
     s = bpy.context.scene.footlandmarks
-    assert s.preset == 'OURS' and s.n_nodes == 500 and s.k == 10 and s.alpha == 2000.0
+    assert s.preset == 'OURS' and s.side == 'AUTO' and not s.customize and s.k == 10
+    from footlandmarks.core import Options
+    assert s.n_nodes == Options().n_nodes and s.alpha == Options().alpha
 
 
 class _Recorder:

@@ -44,7 +44,7 @@ col = bpy.context.scene.collection
 tmpl = convert.object_from_numpy("tmpl", t.vertices, t.faces, col)
 convert.add_landmark_empties(tmpl, {k: np.array(v) for k, v in lm.items()}, col)
 scan = convert.object_from_numpy("scan", c.vertices, c.faces, col)
-res = bpy.ops.footlandmarks.predict(template="tmpl", target="scan", iterations=3)
+res = bpy.ops.footlandmarks.predict(template="tmpl", target="scan", customize=True, iterations=3)
 assert res == {"FINISHED"}, res
 n = len([e for e in scan.children if "landmark_id" in e.keys()])
 print("PACKAGE_OK", n, scipy.__version__, scipy.__file__)
