@@ -150,6 +150,8 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
             fit_idx = even_subsample(Y, opts.max_fit_points, rng)
         N = vertex_normals(Y, Fw) if Fw is not None else point_cloud_normals(Y)
+        if Fw is not None and opts.robust:
+            target.orient_like(Y, N)
         timings["graph"] = time.perf_counter() - t
         t = time.perf_counter()
         R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts), tol=opts.tol,
@@ -214,7 +216,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
             fits[mirrored] = (score, T, None)
         else:
             rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
-                                  n_fine=opts.cpd_points)
+                                  n_fine=opts.cpd_points, scale_bounds=opts.scale_bounds)
             fits[mirrored] = (rig.cpd.objective, rig.transform, rig.cpd.sigma2)
     mirrored = min(fits, key=lambda k: fits[k][0])
     margin = abs(fits[True][0] - fits[False][0]) if len(fits) == 2 else float("nan")
@@ -223,7 +225,8 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
         # CPD on subsets with an outlier weight leaves a small bias (scale a little low); a
         # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
         Vs = Vn @ MIRROR.T if mirrored else Vn
-        T, _, _ = icp_scaled(Xn, Vs[even_subsample(Vs, 4000, rng)], T, max_iter=30, trim=0.9)
+        T, _, _ = icp_scaled(Xn, Vs[even_subsample(Vs, 4000, rng)], T, max_iter=30, trim=0.9,
+                             scale_bounds=opts.scale_bounds)
     return T, mirrored, margin, sigma2
 
 
@@ -276,9 +279,11 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
 
 def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit) -> list[str]:
     out = _unit_warnings(V, X)
-    if not 0.7 <= T.s <= 1.45:
-        out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's size: is it a "
-                   "whole foot, and the right template? Check the fit before trusting the landmarks")
+    lo, hi = opts.scale_bounds or (0.7, 1.45)
+    if not lo * 1.01 <= T.s <= hi * 0.99:
+        out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's length"
+                   f"{' (the limit)' if opts.scale_bounds else ''}: is it a foot, and the right "
+                   "template? Check the fit before trusting the landmarks")
     if opts.side == "auto" and np.isfinite(margin) and margin < SIDE_MARGIN:
         out.append(f"left/right is uncertain (likelihood gap {margin:.3f}); took the "
                    f"{'mirrored' if mirrored else 'same'} side. Set the side if you know it")

@@ -46,6 +46,20 @@ class TargetSurface:
         d, _ = tree.query(points, k=2)
         return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])))
 
+    def orient_like(self, P: np.ndarray, N: np.ndarray) -> None:
+        """Give point-cloud normals a side: that of the nearest of the aligned template's normals.
+
+        After the rigid stage the template lies over the scan, so its outward
+        normals tell the scan's; the facing test can then tell the sole from
+        the top of the foot, which unsigned normals cannot.
+        """
+        if self.oriented:
+            return
+        _, i = cKDTree(P).query(self.points)
+        flip = np.einsum("ij,ij->i", self.normals, N[i]) < 0
+        self.normals[flip] *= -1
+        self.oriented = True
+
 
 @dataclass
 class Matching:

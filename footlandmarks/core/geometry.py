@@ -42,19 +42,22 @@ class Similarity:
 
 
 def normalizing_similarity(X: np.ndarray) -> Similarity:
-    """Centre at the median and scale to unit (robust) bounding-box diagonal.
+    """Centre at the median and scale to unit length along the first principal axis.
 
-    The box spans the 0.5 and 99.5 percentiles per axis, so a few stray points
-    (a scanner's outliers) do not shrink the foot. Registration runs in such a
-    frame, so alpha, sigma and distance thresholds mean the same for metres
-    and millimetres.
+    The length of a foot (heel to toe, the long axis) is the size measure that
+    survives how a scan was made: a scan cut lower at the ankle, or one that
+    saw only the sole, has a different bounding box but the same length. The
+    extent is taken between the 0.5 and 99.5 percentiles, so a few stray
+    points do not shrink the foot. Registration runs in such frames, so alpha,
+    sigma and distance thresholds mean the same for metres and millimetres.
     """
     c = np.median(X, axis=0)
-    lo, hi = np.percentile(X, [0.5, 99.5], axis=0)
-    diag = float(np.linalg.norm(hi - lo))
-    if not diag > 0:
-        diag = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
-    return Similarity(1.0 / diag, np.eye(3), -c / diag)
+    _, E, _ = pca_frame(X)
+    lo, hi = np.percentile((X - c) @ E[:, 0], [0.5, 99.5])
+    length = float(hi - lo)
+    if not length > 0:
+        length = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    return Similarity(1.0 / length, np.eye(3), -c / length)
 
 
 def pca_frame(X: np.ndarray):

@@ -36,6 +36,8 @@ class Options:
     affine: bool = True               # affine CPD after the rigid CPD (ours)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the rigid (fine) and affine CPD
+    scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
+                                      # keeps a partial scan from shrinking the template
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
     # --- output
     snap_landmarks: bool = False      # project each landmark onto the scan surface
@@ -46,7 +48,8 @@ class Options:
         """The method as published: random nodes, one stiffness, closest points, node-wise solver."""
         base = Options(n_nodes=500, graph_neighbors=10, node_sampling="random", weighting="inverse", stiffness_schedule=(1.0,), iterations=30,
                        solver="nodewise", max_fit_points=None, tangential=1.0, reverse=0.0,
-                       affine=False, snap_landmarks=False, robust=False, side="same")
+                       affine=False, snap_landmarks=False, robust=False, side="same",
+                       scale_bounds=None)
         return replace(base, **overrides)
 
     @staticmethod
@@ -94,6 +97,9 @@ class Options:
             problems.append("side must be 'auto', 'same' or 'mirrored'")
         if self.template_side not in (None, "left", "right"):
             problems.append("template_side must be 'left', 'right' or None")
+        if self.scale_bounds is not None and not (
+                len(self.scale_bounds) == 2 and 0 < self.scale_bounds[0] < self.scale_bounds[1]):
+            problems.append("scale_bounds must be None or (low, high) with 0 < low < high")
         if self.cpd_points < 50:
             problems.append("cpd_points must be at least 50")
         if self.max_fit_points is not None and self.max_fit_points < 10:

@@ -46,7 +46,7 @@ class CPDResult:
 
 def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: float = 0.1,
               max_iter: int = 100, tol: float = 1e-6, scale: bool = True,
-              sigma2: float | None = None) -> CPDResult:
+              sigma2: float | None = None, scale_bounds: tuple | None = None) -> CPDResult:
     """Rigid CPD with scale moving Y onto X.
 
     w: weight of the uniform outlier component (0 <= w < 1).
@@ -85,9 +85,12 @@ def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: f
         trAR = float(np.sum(S * C))
         yPy = float(np.sum(P1 * np.sum(Yh * Yh, axis=1)))
         s = trAR / yPy if scale else 1.0
+        if scale_bounds is not None:
+            # a partial scan lets CPD shrink the whole template into the part it sees
+            s = float(np.clip(s, *scale_bounds))
         t = mu_x - s * (R @ mu_y)
         xPx = float(np.sum(Pt1 * np.sum(Xh * Xh, axis=1)))
-        sigma2 = max((xPx - s * trAR) / (Np * D), 1e-10)
+        sigma2 = max((xPx - 2.0 * s * trAR + s * s * yPy) / (Np * D), 1e-10)
         T = Similarity(s, R, t)
         TY = T.apply(Y)
         if abs(obj_prev - obj) < tol * max(1.0, abs(obj)):
@@ -112,7 +115,7 @@ def pca_starts(Y: np.ndarray, X: np.ndarray, n_roll: int = 4) -> list[Similarity
     """Initial similarities mapping Y's PCA frame onto X's, for every start rotation."""
     cy, Ey, ly = pca_frame(Y)
     cx, Ex, lx = pca_frame(X)
-    s = float(np.sqrt(lx.sum() / ly.sum()))
+    s = float(np.sqrt(lx[0] / ly[0]))       # long-axis spread: the size measure partial scans keep
     starts = []
     for Q in start_rotations(n_roll):
         R = Ex @ Q @ Ey.T
@@ -148,7 +151,7 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
                     n_coarse: int = 200, n_fine: int = 600, coarse_iter: int = 25,
                     fine_iter: int = 30, n_roll: int = 4, keep: int = 1,
                     extra_starts: list[Similarity] | None = None, scale: bool = True,
-                    select: str = "nll") -> RigidFit:
+                    select: str = "nll", scale_bounds: tuple | None = None) -> RigidFit:
     """Run CPD from several PCA-based starts on small subsets, refine the best few, keep the best.
 
     Selection is by the trimmed symmetric closest-point distance, not by
@@ -162,7 +165,10 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
     starts = pca_starts(Y, X, n_roll=n_roll) + list(extra_starts or [])
     coarse = []
     for S in starts:
-        r = cpd_rigid(Xc, Yc, init=S, w=w, max_iter=coarse_iter, tol=1e-5, scale=scale)
+        if scale_bounds is not None:
+            S = Similarity(float(np.clip(S.s, *scale_bounds)), S.R, S.t)
+        r = cpd_rigid(Xc, Yc, init=S, w=w, max_iter=coarse_iter, tol=1e-5, scale=scale,
+                      scale_bounds=scale_bounds)
         coarse.append((r.objective if select == "nll" else symmetric_fit_score(r.transform.apply(Yc), Xc), r))
     coarse.sort(key=lambda p: p[0])
     Xf = X[subsample(len(X), n_fine, rng)]
@@ -170,6 +176,7 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
     best = None
     for _, r in coarse[:keep]:
         rf = cpd_rigid(Xf, Yf, init=r.transform, w=w, max_iter=fine_iter, tol=1e-6,
+                       scale_bounds=scale_bounds,
                        scale=scale, sigma2=max(r.sigma2, 1e-6))
         sc = rf.objective if select == "nll" else symmetric_fit_score(rf.transform.apply(Yf), Xf)
         if best is None or sc < best[0]:
@@ -178,7 +185,8 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
 
 
 def icp_scaled(X: np.ndarray, Y: np.ndarray, init: Similarity, max_iter: int = 50,
-               tol: float = 1e-7, trim: float = 1.0, tree: cKDTree | None = None):
+               tol: float = 1e-7, trim: float = 1.0, tree: cKDTree | None = None,
+               scale_bounds: tuple | None = None):
     """Scaled rigid ICP (point-to-point): closest points, Umeyama with scale, repeat.
 
     trim < 1 keeps only that fraction of the closest pairs each iteration.
@@ -198,10 +206,19 @@ def icp_scaled(X: np.ndarray, Y: np.ndarray, init: Similarity, max_iter: int = 5
         err = float(np.mean(d[keep]))
         # solve for the update in the original frame: Y -> X[j]
         T = weighted_similarity(Y[keep], X[j[keep]])
+        if scale_bounds is not None and not scale_bounds[0] <= T.s <= scale_bounds[1]:
+            T = _similarity_with_scale(Y[keep], X[j[keep]], float(np.clip(T.s, *scale_bounds)))
         if abs(prev - err) < tol * max(err, 1e-12):
             break
         prev = err
     return T, err, it
+
+
+def _similarity_with_scale(Y, X, s):
+    """Best rotation and translation for a fixed scale s."""
+    R = weighted_similarity(Y, X, scale=False).R
+    mu_y, mu_x = Y.mean(axis=0), X.mean(axis=0)
+    return Similarity(s, R, mu_x - s * (R @ mu_y))
 
 
 @dataclass

@@ -1,0 +1,107 @@
+"""Real-world inputs: the other foot, other units, stray points, partial scans, not-a-foot."""
+import numpy as np
+import pytest
+
+from footlandmarks.core import Options, predict_landmarks
+from footlandmarks.core.geometry import Similarity, rotation_about
+from footlandmarks.core.landmarks import landmark_error
+from tests.conftest import load_case
+
+FAST = dict(stiffness_schedule=(0.01, 0.1, 1.0), iterations=5)
+
+
+def mirrored_case(standard_dir, cid):
+    """A footbench left foot turned into a right foot (mirrored across its own x = 0 plane)."""
+    m, truth = load_case(standard_dir, cid)
+    flip = np.array([-1.0, 1.0, 1.0])
+    lm = {n: np.array(p) * flip for n, p in truth["landmarks"].items()}
+    return m.vertices * flip, lm
+
+
+def test_right_foot_is_detected_and_named_right(template_2k, standard_dir):
+    V, F, lm = template_2k
+    X, truth = mirrored_case(standard_dir, "case_013")
+    r = predict_landmarks(V, lm, X, template_faces=F, template_side="left", **FAST)
+    assert r.side == "mirrored" and r.target_side == "right"
+    assert np.linalg.det(r.transform.R) < 0
+    err, per = landmark_error(r.landmarks, truth, 1000.0)
+    assert err < 10.0, per                                   # medial stays medial on the right foot
+    left = predict_landmarks(V, lm, load_case(standard_dir, "case_013")[0].vertices, template_faces=F,
+                             template_side="left", **FAST)
+    assert left.side == "same" and left.target_side == "left" and left.side_margin > 0.1
+
+
+def test_side_can_be_forced(template_2k, standard_dir):
+    V, F, lm = template_2k
+    X, truth = mirrored_case(standard_dir, "case_014")
+    r = predict_landmarks(V, lm, X, template_faces=F, side="mirrored", **FAST)
+    assert r.side == "mirrored" and np.isnan(r.side_margin)
+    assert landmark_error(r.landmarks, truth, 1000.0)[0] < 10.0
+
+
+@pytest.mark.parametrize("factor", [1000.0, 100.0, 0.001])
+def test_scan_in_other_units(template_2k, standard_dir, factor):
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_015")
+    r = predict_landmarks(V, lm, m.vertices * factor, template_faces=F, **FAST)
+    err = landmark_error(r.landmarks, {n: np.array(p) * factor for n, p in truth["landmarks"].items()},
+                         1000.0 / factor)[0]
+    assert err < 10.0
+    assert any("larger" in w or "smaller" in w for w in r.warnings)
+
+
+def test_stray_points_and_a_floor_pull_no_landmark_off(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_016")
+    X = m.vertices
+    rng = np.random.default_rng(0)
+    lo, hi = X.min(0) - 0.02, X.max(0) + 0.02
+    stray = rng.uniform(lo, hi, size=(len(X) // 10, 3))              # 10 % outliers
+    clean = predict_landmarks(V, lm, X, template_faces=F, **FAST)
+    noisy = predict_landmarks(V, lm, np.vstack([X, stray]), template_faces=F, **FAST)
+    e_clean = landmark_error(clean.landmarks, truth["landmarks"], 1000.0)[0]
+    e_noisy = landmark_error(noisy.landmarks, truth["landmarks"], 1000.0)[0]
+    assert e_noisy < e_clean + 3.0, (e_clean, e_noisy)
+
+
+def test_unseen_landmarks_are_flagged(template_2k, standard_dir):
+    """Cut the front of the foot off the scan: the toe tips must say they are outside it."""
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_017")
+    X = m.vertices
+    toes = np.array([truth["landmarks"][n] for n in ("big_toe_tip", "toe2_tip", "toe3_tip")]).mean(0)
+    heel = np.array(truth["landmarks"]["heel"])
+    axis = (toes - heel) / np.linalg.norm(toes - heel)
+    keep = (X - heel) @ axis < 0.7 * np.linalg.norm(toes - heel)
+    r = predict_landmarks(V, lm, X[keep], template_faces=F, **FAST)
+    assert not r.landmark_in_scan["big_toe_tip"] and not r.landmark_in_scan["toe3_tip"]
+    assert r.landmark_in_scan["heel"] and r.landmark_in_scan["lower_heel"]
+    assert r.coverage < 0.95
+    assert any("outside the scanned region" in w for w in r.warnings)
+
+
+def test_a_sphere_is_not_silently_a_foot(template_2k):
+    V, F, lm = template_2k
+    rng = np.random.default_rng(1)
+    S = rng.normal(size=(3000, 3))
+    S = 0.12 * S / np.linalg.norm(S, axis=1, keepdims=True)
+    r = predict_landmarks(V, lm, S, template_faces=F, **FAST)
+    assert r.warnings, "a sphere must come with a warning"
+
+
+def test_one_landmark_template(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_018")
+    r = predict_landmarks(V, {"heel": lm["heel"]}, m.vertices, template_faces=F, **FAST)
+    assert list(r.landmarks) == ["heel"]
+    assert np.linalg.norm(r.landmarks["heel"] - truth["landmarks"]["heel"]) * 1000 < 15.0
+
+
+def test_any_pose_and_scale(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_019")
+    rng = np.random.default_rng(3)
+    T = Similarity(37.0, rotation_about(rng.normal(size=3), 2.9), np.array([500.0, -20.0, 3.0]))
+    r = predict_landmarks(V, lm, T.apply(m.vertices), template_faces=F, **FAST)
+    moved = {n: T.apply(np.array(p)[None])[0] for n, p in truth["landmarks"].items()}
+    assert landmark_error(r.landmarks, moved, 1000.0 / 37.0)[0] < 10.0
