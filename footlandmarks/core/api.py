@@ -277,8 +277,23 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
             "near": near, "spacing": target.spacing}
 
 
+def _flatness(P: np.ndarray) -> float:
+    """Thinnest over longest principal extent (5-95 %): about 0.1 for a sole-only scan, 0.35+ for a foot."""
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+    proj = (P - c) @ Vt.T
+    lo, hi = np.percentile(proj, [5, 95], axis=0)
+    ext = hi - lo
+    return float(ext[2] / ext[0]) if ext[0] > 0 else 0.0
+
+
 def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit) -> list[str]:
     out = _unit_warnings(V, X)
+    flat_x, flat_t = _flatness(X), _flatness(V)
+    if flat_x < 0.5 * flat_t:
+        out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
+                   f"length, template {100 * flat_t:.0f}%): it looks like a partial scan (only the sole?). "
+                   "A whole-foot template cannot be placed reliably on it; expect large errors")
     lo, hi = opts.scale_bounds or (0.7, 1.45)
     if not lo * 1.01 <= T.s <= hi * 0.99:
         out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's length"

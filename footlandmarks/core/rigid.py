@@ -169,7 +169,7 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
             S = Similarity(float(np.clip(S.s, *scale_bounds)), S.R, S.t)
         r = cpd_rigid(Xc, Yc, init=S, w=w, max_iter=coarse_iter, tol=1e-5, scale=scale,
                       scale_bounds=scale_bounds)
-        coarse.append((r.objective if select == "nll" else symmetric_fit_score(r.transform.apply(Yc), Xc), r))
+        coarse.append((_selection_score(select, r, Yc, Xc), r))
     coarse.sort(key=lambda p: p[0])
     Xf = X[subsample(len(X), n_fine, rng)]
     Yf = Y[even_subsample(Y, n_fine, rng)]
@@ -178,10 +178,16 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
         rf = cpd_rigid(Xf, Yf, init=r.transform, w=w, max_iter=fine_iter, tol=1e-6,
                        scale_bounds=scale_bounds,
                        scale=scale, sigma2=max(r.sigma2, 1e-6))
-        sc = rf.objective if select == "nll" else symmetric_fit_score(rf.transform.apply(Yf), Xf)
+        sc = _selection_score(select, rf, Yf, Xf)
         if best is None or sc < best[0]:
             best = (sc, rf)
     return RigidFit(best[1].transform, best[0], best[1], len(starts), [c[0] for c in coarse])
+
+
+def _selection_score(select, r: CPDResult, Y, X) -> float:
+    if select == "nll":
+        return r.objective
+    return symmetric_fit_score(r.transform.apply(Y), X)
 
 
 def icp_scaled(X: np.ndarray, Y: np.ndarray, init: Similarity, max_iter: int = 50,
