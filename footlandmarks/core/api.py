@@ -27,6 +27,7 @@ from .errors import InputError
 from .geometry import (Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
                        point_cloud_normals, subsample, vertex_normals)
 from .graph import build_graph, deform
+from .measurements import foot_measurements
 from .options import Options
 from .registration import Stage, fit_graph
 from .rigid import (cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd, pca_starts,
@@ -61,6 +62,7 @@ class Result:
     method: str
     options: Options
     warnings: list = field(default_factory=list)
+    measurements: dict = field(default_factory=dict)   # name -> Measurement (core.measurements)
 
     @property
     def landmarks(self) -> dict:
@@ -69,6 +71,11 @@ class Result:
     @property
     def scale(self) -> float:
         return float(self.transform.s)
+
+    @property
+    def measurement_values(self) -> dict:
+        """{name: value or None} of the foot measurements (scan units; big_toe_angle in degrees)."""
+        return {k: m.value for k, m in self.measurements.items()}
 
     def summary(self) -> dict:
         """Plain values for CSV/JSON writers."""
@@ -179,6 +186,10 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         LYd = _snap(LYd, target, Xw, FX)
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
     warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit)
+    landmarks_world = to_world.apply(LYd)
+    measurements = {}
+    if opts.measurements:
+        measurements = foot_measurements(dict(zip(names, landmarks_world)), X, FX)
     timings["output"] = time.perf_counter() - t
     report(1.0, "done")
     side = "mirrored" if mirrored else "same"
@@ -187,7 +198,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         other = {"left": "right", "right": "left"}[opts.template_side]
         target_side = other if mirrored else opts.template_side
     return Result(
-        names=names, landmark_array=to_world.apply(LYd), deformed_vertices=to_world.apply(Yd),
+        names=names, landmark_array=landmarks_world, deformed_vertices=to_world.apply(Yd),
         transform=rigid_world, affine=affine_world,
         landmark_distance={n: float(d * unit) for n, d in zip(names, diag["landmark_distance"])},
         landmark_in_scan={n: bool(v) for n, v in zip(names, diag["in_scan"])},
@@ -195,7 +206,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         target_side=target_side, side_margin=float(margin), iterations=int(iterations),
         energy=float(energy), energy_trace=[float(e) for e in trace],
         seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
-        warnings=warnings)
+        warnings=warnings, measurements=measurements)
 
 
 # ----------------------------------------------------------------------------- stages

@@ -41,6 +41,7 @@ class Options:
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
     # --- output
     snap_landmarks: bool = False      # project each landmark onto the scan surface
+    measurements: bool = True         # foot length, widths, girths, heights (core.measurements)
     seed: int = 0
 
     @staticmethod
