@@ -112,6 +112,8 @@ def predict_file(template, scan_path: str, options, keep: bool):
            "side": summ["side"], "side_margin": summ["side_margin"], "iterations": r.iterations,
            "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
            "energy": r.energy, "warnings": " | ".join(r.warnings)}
+    for k, v in r.measurement_values.items():
+        row[f"measure_{k}"] = v if v is not None else ""
     for n in r.names:
         p = r.landmarks[n]
         row.update({f"{n}_x": p[0], f"{n}_y": p[1], f"{n}_z": p[2],
@@ -128,7 +130,8 @@ def write_result_files(out_dir, name, r, **extra):
     """<name>.landmarks.json (with diagnostics) and <name>.landmarks.csv for one result."""
     write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), r.landmarks,
                          distance_to_scan=r.landmark_distance, in_scan=r.landmark_in_scan,
-                         fit=r.summary(), **extra)
+                         fit=r.summary(), measurements={k: m.as_dict() for k, m in r.measurements.items()},
+                         **extra)
     write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), r.landmarks,
                         {"distance_to_scan": r.landmark_distance, "in_scan": r.landmark_in_scan})
 

@@ -20,6 +20,15 @@ from .core.landmarks import write_landmarks_csv, write_landmarks_json
 from .props import RegistrationOptions, copy_options, to_options
 
 
+MEASURE_PREFIX = "measure_"
+
+
+def fit_objects_for(scan) -> list:
+    """The fit objects of every prediction made on scan, oldest first."""
+    return [o for o in bpy.data.objects if o.get("footlandmarks_target") == scan.name
+            and o.get("footlandmarks_template") is not None]
+
+
 class UserError(Exception):
     """A problem with the scene the user can fix; reported, never a traceback."""
 
@@ -90,6 +99,9 @@ def run_prediction(context, template, target, options, progress=None) -> dict:
     for key in ("iterations", "energy", "fit_residual", "coverage", "scale", "seconds", "side_margin"):
         fit["footlandmarks_" + key] = float(summary[key])
     fit["footlandmarks_side"] = summary["side"]
+    for name, m in result.measurements.items():
+        if m.value is not None:
+            fit[MEASURE_PREFIX + name] = float(m.value)
     fit["footlandmarks_warnings"] = "\n".join(result.warnings)
     fit["footlandmarks_template"] = template.name
     fit["footlandmarks_target"] = target.name

@@ -71,7 +71,40 @@ class FOOTLM_PT_landmarks(bpy.types.Panel):
         row.operator("footlandmarks.export_landmarks", icon='EXPORT', text="Export")
 
 
-classes = (FOOTLM_PT_main, FOOTLM_PT_landmarks)
+class FOOTLM_PT_measurements(bpy.types.Panel):
+    bl_label = "Measurements"
+    bl_idname = "FOOTLM_PT_measurements"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Foot"
+    bl_parent_id = "FOOTLM_PT_main"
+
+    def draw(self, context):
+        from .operators import MEASURE_PREFIX, fit_objects_for
+        layout = self.layout
+        ob = context.active_object
+        if ob is None:
+            layout.label(text="No active object")
+            return
+        fit = ob if ob.get("footlandmarks_target") else (fit_objects_for(ob) or [None])[-1]
+        if fit is None:
+            layout.label(text="Predict landmarks on this scan first", icon='INFO')
+            return
+        layout.label(text=f"{fit.get('footlandmarks_target')}: side {fit.get('footlandmarks_side')}")
+        col = layout.column(align=True)
+        for key in sorted(k for k in fit.keys() if k.startswith(MEASURE_PREFIX)):
+            v = float(fit[key])
+            name = key[len(MEASURE_PREFIX):].replace("_", " ")
+            text = f"{v:.1f} deg" if name == "big toe angle" else f"{v:.4g}"
+            row = col.row()
+            row.label(text=name)
+            row.label(text=text)
+        warnings = str(fit.get("footlandmarks_warnings", ""))
+        for w in filter(None, warnings.split("\n")):
+            layout.label(text=w[:90], icon='ERROR')
+
+
+classes = (FOOTLM_PT_main, FOOTLM_PT_landmarks, FOOTLM_PT_measurements)
 
 
 def register():

@@ -42,6 +42,7 @@ def test_batch_three_scans_one_broken(tmp_path, standard_dir):
     assert [r["scan"] for r in rows] == ["broken", "case_010", "case_011"]
     assert rows[0]["status"] == "error" and rows[0]["error"]
     assert rows[1]["status"] == "ok" and float(rows[1]["seconds"]) > 0 and rows[1]["heel_x"]
+    assert 0.2 < float(rows[1]["measure_foot_length"]) < 0.32 and rows[1]["side"] == "same"
     assert (out / "results.blend").is_file()
 
 

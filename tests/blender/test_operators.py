@@ -46,6 +46,7 @@ def test_predict_on_real_data(scene_with_find):
     assert col.name.startswith("Landmarks scan_007") and all(e.name in col.objects for e in scan.children)
     for e in scan.children:
         assert e.get("distance_to_scan") is not None and e.get("distance_to_scan") >= 0
+    assert 0.2 < fits[0]["measure_foot_length"] < 0.32        # metres: an adult foot
     # user's objects bit-identical; the template keeps exactly its own landmarks
     assert (mesh_bytes(tmpl), mesh_bytes(scan)) == before
     assert sorted(c.name for c in tmpl.children) == tmpl_children
@@ -170,13 +171,13 @@ def test_panel_and_settings_registered():
 class _Recorder:
     """A stand-in for UILayout that accepts every call, so draw() runs headless."""
 
-    def __init__(self):
-        self.calls = []
+    def __init__(self, calls=None):
+        self.calls = [] if calls is None else calls      # shared by nested rows and columns
 
     def __getattr__(self, name):
         def call(*args, **kwargs):
             self.calls.append((name, args, kwargs))
-            return _Recorder() if name in ("row", "column", "box", "split") else _OpProps()
+            return _Recorder(self.calls) if name in ("row", "column", "box", "split") else _OpProps()
         return call
 
 
@@ -190,10 +191,16 @@ def test_panels_draw_without_errors(scene_with_find):
     s = bpy.context.scene.footlandmarks
     s.template, s.target = tmpl, scan
     bpy.context.view_layer.objects.active = tmpl
-    for cls in (bpy.types.FOOTLM_PT_main, bpy.types.FOOTLM_PT_landmarks):
-        panel = type("P", (), {"layout": _Recorder()})()
-        cls.draw(panel, bpy.context)
-        assert panel.layout.calls
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
+    for active in (tmpl, scan):
+        bpy.context.view_layer.objects.active = active
+        for cls in (bpy.types.FOOTLM_PT_main, bpy.types.FOOTLM_PT_landmarks,
+                    bpy.types.FOOTLM_PT_measurements):
+            panel = type("P", (), {"layout": _Recorder()})()
+            cls.draw(panel, bpy.context)
+            assert panel.layout.calls
+    texts = [c[2].get("text", "") for c in panel.layout.calls if c[0] == "label"]
+    assert any("foot length" in t for t in texts)
 
 
 def test_panel_pickers_offer_meshes_only(scene_with_find, addon):
