@@ -1,0 +1,105 @@
+"""Several annotated templates for one scan: pick the best fit, and say how sure we are.
+
+The method's weak spot is a scan that looks unlike the template. With several
+templates (different foot shapes, or both sides), each is registered onto the
+scan; the one whose deformed surface fits the scan best is chosen, and the
+spread of the templates' predictions for each landmark is its confidence
+figure: where templates agree the landmark is well determined by the scan's
+shape, where they disagree it is not.
+
+    from footlandmarks.core.templates import Template, predict_with_templates
+    multi = predict_with_templates([Template("find", V1, lm1, F1), Template("other", V2, lm2, F2)], X)
+    multi.best.landmarks; multi.spread["heel"]; multi.chosen
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .api import Result, predict_landmarks
+from .errors import FootLandmarksError, LandmarkError
+from .options import Options
+
+
+@dataclass
+class Template:
+    name: str
+    vertices: np.ndarray
+    landmarks: dict
+    faces: np.ndarray | None = None
+
+
+@dataclass
+class MultiResult:
+    results: dict                 # template name -> Result (templates that failed are absent)
+    fit_quality: dict             # template name -> symmetric surface distance (scan units; lower is better)
+    chosen: str                   # the template with the best fit
+    spread: dict                  # landmark -> RMS distance of the templates' predictions to their median
+    errors: dict = field(default_factory=dict)   # template name -> error message, for failures
+
+    @property
+    def best(self) -> Result:
+        return self.results[self.chosen]
+
+    @property
+    def consensus(self) -> dict:
+        """The per-landmark median over templates (an alternative to the best template)."""
+        return {n: np.median([r.landmarks[n] for r in self.results.values()], axis=0)
+                for n in self.spread}
+
+
+def fit_quality(result: Result, target_points: np.ndarray) -> float:
+    """Symmetric surface distance of a fit: mean of the two median closest-point distances.
+
+    Both directions, so a template that covers only part of the scan (or
+    spills beyond it) pays for it; medians, so stray scan points do not decide.
+    """
+    D = result.deformed_vertices
+    d1 = cKDTree(target_points).query(D)[0]
+    d2 = cKDTree(D).query(target_points)[0]
+    return 0.5 * (float(np.median(d1)) + float(np.median(d2)))
+
+
+def predict_with_templates(templates: list[Template], target_points, *, target_faces=None,
+                           options: Options | None = None, progress=None) -> MultiResult:
+    """Register every template; choose the best fit; per-landmark spread as confidence.
+
+    Only landmarks every template has are compared. Raises LandmarkError when the
+    templates share no landmark name, and the first template's error when all fail.
+    """
+    if not templates:
+        raise LandmarkError("no templates given")
+    names = [t.name for t in templates]
+    if len(set(names)) != len(names):
+        raise LandmarkError(f"template names must be unique, got {names}")
+    common = set(templates[0].landmarks)
+    for t in templates[1:]:
+        common &= set(t.landmarks)
+    if not common:
+        raise LandmarkError("the templates share no landmark name; nothing to compare")
+    X = np.asarray(target_points, float)
+    results, quality, errors = {}, {}, {}
+    first_error = None
+    for i, t in enumerate(templates):
+        try:
+            r = predict_landmarks(t.vertices, t.landmarks, X, template_faces=t.faces,
+                                  target_faces=target_faces, options=options)
+        except FootLandmarksError as e:
+            errors[t.name] = str(e)
+            first_error = first_error or e
+            continue
+        results[t.name] = r
+        quality[t.name] = fit_quality(r, X)
+        if progress is not None:
+            progress((i + 1) / len(templates), t.name)
+    if not results:
+        raise first_error
+    chosen = min(quality, key=quality.get)
+    order = [n for n in templates[0].landmarks if n in common]
+    spread = {}
+    for n in order:
+        P = np.array([r.landmarks[n] for r in results.values()])
+        spread[n] = float(np.sqrt(np.mean(np.sum((P - np.median(P, axis=0)) ** 2, axis=1))))
+    return MultiResult(results, quality, chosen, spread, errors)
