@@ -42,9 +42,14 @@ def main(argv=None) -> int:
     g.add_argument("--template-side", choices=["left", "right"],
                    help="the template's side, so the scan's side is reported as left/right")
     b = sub.add_parser("batch", parents=[common], help="landmarks for every scan in a folder")
-    b.add_argument("--template", required=True, help=".blend with an annotated template, or PLY/OBJ/STL")
-    b.add_argument("--landmarks", help="landmarks of a mesh-file template (JSON or CSV)")
+    b.add_argument("--template", required=True, action="append",
+                   help=".blend with an annotated template, or PLY/OBJ/STL; repeat for several "
+                        "mesh-file templates (the best fit per scan is kept)")
+    b.add_argument("--landmarks", action="append", default=[],
+                   help="landmarks of a mesh-file template (JSON or CSV), one per --template")
     b.add_argument("--template-object", help="which mesh in the .blend is the template")
+    b.add_argument("--all-templates", action="store_true",
+                   help="use every annotated mesh in the .blend as a template")
     b.add_argument("--scans", required=True, help="folder of PLY/OBJ/STL scans")
     b.add_argument("--out", required=True, help="output folder")
     b.add_argument("--blend", action="store_true", help="also save results.blend with everything")
@@ -55,7 +60,8 @@ def main(argv=None) -> int:
     try:
         opts = _options(a)
         if a.command == "batch":
-            failed = run_batch(a.template, a.landmarks, a.scans, a.out, opts, a.blend, a.template_object)
+            failed = run_batch(a.template, a.landmarks, a.scans, a.out, opts, a.blend, a.template_object,
+                               a.all_templates)
             return 1 if failed else 0
         return run_demo(a.out, opts)
     except (BatchError, FootLandmarksError) as e:

@@ -45,40 +45,55 @@ def ensure_registered():
         register()
 
 
-def load_template(template_path: str, landmarks_path: str | None, object_name: str | None):
-    """The template object: from a .blend (a mesh with landmark Empties) or a mesh file + landmarks."""
+def load_templates(template_paths: list, landmark_paths: list, object_name: str | None,
+                   all_templates: bool = False) -> list:
+    """Template objects: from one .blend (annotated meshes) or mesh files each with a landmark file.
+
+    Several templates (several mesh files, or --all-templates on a .blend) are all
+    registered on every scan and the best fit is kept.
+    """
     import bpy
     from . import convert
-    if not os.path.isfile(template_path):
-        raise BatchError(f"template not found: {template_path}")
-    if template_path.lower().endswith(".blend"):
-        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(template_path))
+    for p in template_paths:
+        if not os.path.isfile(p):
+            raise BatchError(f"template not found: {p}")
+    blends = [p for p in template_paths if p.lower().endswith(".blend")]
+    if blends:
+        if len(template_paths) > 1:
+            raise BatchError("give one .blend (it may hold several templates: --all-templates) "
+                             "or mesh files, not both or several .blend files")
+        if landmark_paths:
+            raise BatchError("--landmarks is for mesh-file templates; a .blend carries its own Empties")
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(blends[0]))
+        cands = [o for o in bpy.context.scene.objects if o.type == 'MESH' and convert.landmark_empties(o)]
         if object_name:
             ob = bpy.data.objects.get(object_name)
             if ob is None or ob.type != 'MESH':
-                raise BatchError(f"{template_path} has no mesh object named '{object_name}'")
-        else:
-            cands = [o for o in bpy.context.scene.objects if o.type == 'MESH' and convert.landmark_empties(o)]
-            if len(cands) != 1:
-                names = ", ".join(o.name for o in cands) or "none"
-                raise BatchError(f"{template_path}: expected one mesh with landmark Empties, found {names}; "
-                                 "name it with --template-object")
-            ob = cands[0]
-        if landmarks_path:
-            raise BatchError("--landmarks is for mesh-file templates; a .blend carries its own Empties")
-        return ob
-    if not landmarks_path:
-        raise BatchError("a mesh-file template needs its landmarks: --landmarks L.json (or .csv)")
+                raise BatchError(f"{blends[0]} has no mesh object named '{object_name}'")
+            return [ob] + ([o for o in cands if o is not ob] if all_templates else [])
+        if all_templates and cands:
+            return sorted(cands, key=lambda o: o.name)
+        if len(cands) != 1:
+            names = ", ".join(o.name for o in cands) or "none"
+            raise BatchError(f"{blends[0]}: expected one mesh with landmark Empties, found {names}; "
+                             "name one with --template-object, or use them all with --all-templates")
+        return cands
+    if len(landmark_paths) != len(template_paths):
+        raise BatchError("each mesh-file template needs its landmarks: one --landmarks L.json (or .csv) "
+                         "per --template, in the same order")
     bpy.ops.wm.read_homefile(use_empty=True)
-    try:
-        mesh = read_mesh(template_path)
-        lm = read_landmarks(landmarks_path)
-    except FootLandmarksError as e:
-        raise BatchError(str(e)) from None
-    name = object_name or os.path.splitext(os.path.basename(template_path))[0]
-    ob = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
-    convert.add_landmark_empties(ob, lm, bpy.context.scene.collection)
-    return ob
+    out = []
+    for i, (tp, lp) in enumerate(zip(template_paths, landmark_paths)):
+        try:
+            mesh = read_mesh(tp)
+            lm = read_landmarks(lp)
+        except FootLandmarksError as e:
+            raise BatchError(str(e)) from None
+        name = object_name if (object_name and i == 0) else os.path.splitext(os.path.basename(tp))[0]
+        ob = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
+        convert.add_landmark_empties(ob, lm, bpy.context.scene.collection)
+        out.append(ob)
+    return out
 
 
 def list_scans(scan_dir: str) -> list[str]:
@@ -91,8 +106,8 @@ def list_scans(scan_dir: str) -> list[str]:
     return scans
 
 
-def predict_file(template, scan_path: str, options, keep: bool):
-    """Register template onto one scan file; returns (row dict, landmarks, distances)."""
+def predict_file(templates: list, scan_path: str, options, keep: bool):
+    """Register the template(s) onto one scan file; returns (summary row, result)."""
     import bpy
     from . import convert
     from .operators import UserError, run_prediction
@@ -101,7 +116,7 @@ def predict_file(template, scan_path: str, options, keep: bool):
     mesh = read_mesh(scan_path)
     scan = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
     try:
-        made = run_prediction(bpy.context, template, scan, options)
+        made = run_prediction(bpy.context, templates[0], scan, options, extra_templates=templates[1:])
     except UserError:
         if not keep:
             _remove(scan)
@@ -111,13 +126,15 @@ def predict_file(template, scan_path: str, options, keep: bool):
     row = {"scan": name, "status": "ok", "error": "", "seconds": round(time.perf_counter() - t0, 3),
            "side": summ["side"], "side_margin": summ["side_margin"], "iterations": r.iterations,
            "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
-           "energy": r.energy, "warnings": " | ".join(r.warnings)}
+           "energy": r.energy, "template": made["template"], "warnings": " | ".join(r.warnings)}
     for k, v in r.measurement_values.items():
         row[f"measure_{k}"] = v if v is not None else ""
     for n in r.names:
         p = r.landmarks[n]
         row.update({f"{n}_x": p[0], f"{n}_y": p[1], f"{n}_z": p[2],
                     f"{n}_distance": r.landmark_distance[n], f"{n}_in_scan": int(r.landmark_in_scan[n])})
+        if made["spread"] is not None:
+            row[f"{n}_spread"] = made["spread"].get(n, "")
     if not keep:
         for ob in list(made["collection"].objects):
             _remove(ob)
@@ -144,12 +161,12 @@ def _remove(ob):
         bpy.data.meshes.remove(data)
 
 
-def run_batch(template_path, landmarks_path, scan_dir, out_dir, options, save_blend=False,
-              object_name=None, stream=sys.stdout) -> int:
+def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_blend=False,
+              object_name=None, all_templates=False, stream=sys.stdout) -> int:
     """Returns the number of scans that failed."""
     require_bpy()
     import bpy
-    template = load_template(template_path, landmarks_path, object_name)
+    templates = load_templates(template_paths, landmark_paths, object_name, all_templates)
     scans = list_scans(scan_dir)
     os.makedirs(out_dir, exist_ok=True)
     rows, failed = [], 0
@@ -157,7 +174,7 @@ def run_batch(template_path, landmarks_path, scan_dir, out_dir, options, save_bl
     for path in scans:
         name = os.path.splitext(os.path.basename(path))[0]
         try:
-            row, r = predict_file(template, path, options, keep=save_blend)
+            row, r = predict_file(templates, path, options, keep=save_blend)
             write_result_files(out_dir, name, r, scan=os.path.basename(path))
             print(f"{name}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}", file=stream)
         except Exception as e:        # one bad scan never ends the batch

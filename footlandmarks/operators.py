@@ -15,6 +15,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import convert
 from .core import FootLandmarksError, predict_landmarks
+from .core.templates import Template, predict_with_templates
 from .core.landmarks import read_landmarks as read_landmark_file
 from .core.landmarks import write_landmarks_csv, write_landmarks_json
 from .props import RegistrationOptions, copy_options, to_options
@@ -70,31 +71,50 @@ def resolve_objects(context, template_name: str, target_name: str):
     return template, target
 
 
-def run_prediction(context, template, target, options, progress=None) -> dict:
-    """Register template onto target and write the results; returns what was made.
-
-    Raises UserError for a scene the registration cannot use.
-    """
+def _template_arrays(template, depsgraph):
     landmarks = convert.read_landmarks(template)
     if not landmarks:
         raise UserError(f"the template '{template.name}' has no landmarks: parent Empties to it "
                         "(or import a landmark file onto it)")
-    depsgraph = context.evaluated_depsgraph_get()
     V, F = convert.world_mesh(template, depsgraph)
+    if len(V) == 0:
+        raise UserError(f"the mesh '{template.name}' is empty: it has no vertices")
+    return Template(template.name, V, landmarks, F)
+
+
+def run_prediction(context, template, target, options, progress=None, extra_templates=()) -> dict:
+    """Register template (and any extra templates) onto target and write the results.
+
+    With extra templates every one is registered, the best fit is written, and
+    each landmark Empty gets the spread of the templates' predictions as its
+    confidence figure. Returns what was made. Raises UserError for a scene the
+    registration cannot use.
+    """
+    depsgraph = context.evaluated_depsgraph_get()
+    templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
     X, FX = convert.world_mesh(target, depsgraph)
-    for ob, arr in ((template, V), (target, X)):
-        if len(arr) == 0:
-            raise UserError(f"the mesh '{ob.name}' is empty: it has no vertices")
+    if len(X) == 0:
+        raise UserError(f"the mesh '{target.name}' is empty: it has no vertices")
+    spread, quality = None, None
     try:
-        result = predict_landmarks(V, landmarks, X, template_faces=F, target_faces=FX,
-                                   options=options, progress=progress)
+        if len(templates) == 1:
+            t = templates[0]
+            result = predict_landmarks(t.vertices, t.landmarks, X, template_faces=t.faces,
+                                       target_faces=FX, options=options, progress=progress)
+        else:
+            multi = predict_with_templates(templates, X, target_faces=FX, options=options)
+            result, spread, quality = multi.best, multi.spread, multi.fit_quality
+            t = next(tp for tp in templates if tp.name == multi.chosen)
     except FootLandmarksError as e:
         raise UserError(str(e)) from None
     col = convert.new_collection(f"Landmarks {target.name}")
-    dist = result.landmark_distance
-    empties = convert.add_landmark_empties(target, result.landmarks, col, extra={
-        "distance_to_scan": dist, "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()}})
-    fit = convert.add_fit_object(f"{template.name}_fit_{target.name}", V, result.deformed_vertices, F, col)
+    extra = {"distance_to_scan": result.landmark_distance,
+             "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()}}
+    if spread is not None:
+        extra["spread"] = spread
+    empties = convert.add_landmark_empties(target, result.landmarks, col, extra=extra)
+    fit = convert.add_fit_object(f"{t.name}_fit_{target.name}", t.vertices, result.deformed_vertices,
+                                 t.faces, col)
     summary = result.summary()
     for key in ("iterations", "energy", "fit_residual", "coverage", "scale", "seconds", "side_margin"):
         fit["footlandmarks_" + key] = float(summary[key])
@@ -102,11 +122,25 @@ def run_prediction(context, template, target, options, progress=None) -> dict:
     for name, m in result.measurements.items():
         if m.value is not None:
             fit[MEASURE_PREFIX + name] = float(m.value)
+    if quality is not None:
+        for name, q in quality.items():
+            fit["footlandmarks_fit_quality_" + name] = float(q)
     fit["footlandmarks_warnings"] = "\n".join(result.warnings)
-    fit["footlandmarks_template"] = template.name
+    fit["footlandmarks_template"] = t.name
     fit["footlandmarks_target"] = target.name
     col["footlandmarks_target"] = target.name
-    return {"collection": col, "empties": empties, "fit": fit, "result": result}
+    return {"collection": col, "empties": empties, "fit": fit, "result": result, "spread": spread,
+            "fit_quality": quality, "template": t.name}
+
+
+def templates_in(collection_name: str, exclude) -> list:
+    col = bpy.data.collections.get(collection_name)
+    if col is None:
+        raise UserError(f"no collection named '{collection_name}' for the templates")
+    out = [o for o in col.all_objects if o.type == 'MESH' and o is not exclude and convert.landmark_empties(o)]
+    if not out:
+        raise UserError(f"the collection '{collection_name}' holds no annotated template meshes")
+    return out
 
 
 class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
@@ -120,6 +154,9 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                              description="Template object name (default: panel choice or the other selected mesh)")
     target: StringProperty(name="Scan", default="",
                            description="Scan object name (default: panel choice or the active object)")
+    templates: StringProperty(name="Template Collection", default="",
+                              description="Also register every annotated mesh in this collection and "
+                                          "keep the best fit (per-landmark spread as confidence)")
 
     def invoke(self, context, event):
         settings = getattr(context.scene, "footlandmarks", None)
@@ -133,8 +170,12 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         wm.progress_begin(0, 100)
         try:
             template, target = resolve_objects(context, self.template, self.target)
+            extra = []
+            if self.templates:
+                extra = [o for o in templates_in(self.templates, target) if o is not template]
             made = run_prediction(context, template, target, to_options(self),
-                                  progress=lambda f, stage: wm.progress_update(int(100 * f)))
+                                  progress=lambda f, stage: wm.progress_update(int(100 * f)),
+                                  extra_templates=extra)
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
@@ -145,6 +186,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         for w in r.warnings:
             self.report({'WARNING'}, w)
         side = "mirrored template (opposite foot)" if r.side == "mirrored" else "same side as template"
+        if made["fit_quality"] is not None:
+            side += f"; best of {len(made['fit_quality'])} templates: '{made['template']}'"
         self.report({'INFO'}, f"Predicted {len(r.names)} landmarks on '{target.name}' in "
                               f"{time.perf_counter() - t0:.1f} s: {side}, fit residual "
                               f"{r.fit_residual:.4g}, farthest landmark {worst:.4g} from the scan "

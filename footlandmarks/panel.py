@@ -20,6 +20,7 @@ class FOOTLM_PT_main(bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "template")
         col.prop(s, "target")
+        col.prop(s, "templates")
         box = layout.box()
         box.prop(s, "preset")
         box.prop(s, "side")
@@ -39,6 +40,7 @@ class FOOTLM_PT_main(bpy.types.Panel):
         op = row.operator("footlandmarks.predict", icon='EMPTY_AXIS')
         if s.template is not None and s.target is not None:
             op.template, op.target = s.template.name, s.target.name
+            op.templates = s.templates.name if s.templates is not None else ""
             copy_options(s, op)
 
 
@@ -65,7 +67,10 @@ class FOOTLM_PT_landmarks(bpy.types.Panel):
             row.label(text=convert.landmark_name(e), icon='EMPTY_DATA')
             d = e.get("distance_to_scan")
             if d is not None:
-                row.label(text=f"{d:.4g} from scan")
+                row.label(text=f"{d:.4g} from scan" + ("" if e.get("in_scan", 1) else " (unseen)"))
+            sp = e.get("spread")
+            if sp is not None:
+                row.label(text=f"spread {sp:.3g}")
         row = layout.row(align=True)
         row.operator("footlandmarks.import_landmarks", icon='IMPORT', text="Import")
         row.operator("footlandmarks.export_landmarks", icon='EXPORT', text="Export")

@@ -69,6 +69,9 @@ class FOOTLM_PG_settings(RegistrationOptions, bpy.types.PropertyGroup):
                               description="Annotated template foot (a mesh with landmark Empties)")
     target: PointerProperty(name="Scan", type=bpy.types.Object, poll=_is_mesh,
                             description="Scan to put the landmarks on")
+    templates: PointerProperty(name="More Templates", type=bpy.types.Collection,
+                               description="Optional: a collection of annotated templates; each is "
+                                           "registered and the best fit kept")
 
 
 classes = (FOOTLM_PG_settings,)

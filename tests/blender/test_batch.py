@@ -71,3 +71,21 @@ def test_batch_bad_template_is_a_clear_error(tmp_path):
     p = run_cli("batch", "--template", str(tmp_path / "nope.ply"), "--scans", str(tmp_path),
                 "--out", str(tmp_path / "o"), cwd=tmp_path)
     assert p.returncode == 2 and "template not found" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_batch_with_two_templates_keeps_the_better_fit(tmp_path, standard_dir):
+    src = os.path.join(standard_dir, "source")
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    shutil.copy(os.path.join(standard_dir, "cases", "case_013.ply"), scans / "s.ply")
+    lm = os.path.join(src, "template_landmarks.json")
+    p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"), "--landmarks", lm,
+                "--template", os.path.join(src, "template_5k.ply"), "--landmarks", lm,
+                "--scans", str(scans), "--out", str(tmp_path / "o"), "--iterations", "3", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    row = list(csv.DictReader(open(tmp_path / "o" / "summary.csv")))[0]
+    assert row["template"] in ("template_2k", "template_5k") and float(row["heel_spread"]) >= 0
+    p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"), "--template",
+                os.path.join(src, "template_5k.ply"), "--landmarks", lm, "--scans", str(scans),
+                "--out", str(tmp_path / "o2"), cwd=tmp_path)
+    assert p.returncode == 2 and "one --landmarks" in p.stderr

@@ -215,3 +215,24 @@ def test_panel_pickers_offer_meshes_only(scene_with_find, addon):
     s.template, s.target = tmpl, cam
     with pytest.raises(RuntimeError, match="not a mesh"):
         bpy.ops.footlandmarks.predict()
+
+
+def test_predict_with_a_template_collection(scene_with_find):
+    tmpl, scan, truth = scene_with_find
+    from footlandmarks import convert
+    # a second, rougher copy of the template in a "Templates" collection
+    col = bpy.data.collections.new("Templates")
+    bpy.context.scene.collection.children.link(col)
+    V, F = convert.world_mesh(tmpl)
+    rng = np.random.default_rng(0)
+    rough = convert.object_from_numpy("rough_template", V + rng.normal(scale=0.004, size=V.shape), F, col)
+    convert.add_landmark_empties(rough, convert.read_landmarks(tmpl), col)
+    assert bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, templates="Templates",
+                                         **FAST) == {'FINISHED'}
+    new = [e for e in scan.children if "spread" in e.keys()]
+    assert len(new) == 12 and all(e["spread"] >= 0 for e in new)
+    fit = [o for o in bpy.data.objects if o.get("footlandmarks_target") == scan.name][0]
+    assert fit["footlandmarks_template"] == tmpl.name
+    assert fit["footlandmarks_fit_quality_FIND_template"] < fit["footlandmarks_fit_quality_rough_template"]
+    with pytest.raises(RuntimeError, match="no collection named"):
+        bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, templates="nope")
