@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import os
 import sys
 import time
 import tracemalloc
@@ -29,24 +28,15 @@ import numpy as np
 
 from .core import Options, predict_landmarks
 from .core.errors import FootLandmarksError
-from .core.landmarks import landmark_error, read_landmarks
-from .core.meshio import read_mesh
+from .core.landmarks import landmark_error
 from .progress import Progress
+from .suite import load_case, load_index, source_template
 
 RESOLUTIONS = ("2k", "5k", "10k", "full")
 METHODS = {"ours": ("graph", "ours"), "paper": ("graph", "paper"), "icp": ("icp", "ours"),
            "cpd": ("cpd", "ours")}
 FAIL_MM = 15.0
 MEMORY_CASES = 2      # cases per cell re-run under tracemalloc for the peak memory figure
-
-
-def load_suite(suite_dir: str):
-    index_path = os.path.join(suite_dir, "index.json")
-    if not os.path.isfile(index_path):
-        raise FootLandmarksError(f"{suite_dir}: not a footbench suite (no index.json)")
-    with open(index_path) as f:
-        index = json.load(f)
-    return index["cases"]
 
 
 def parse_overrides(pairs: list[str]) -> dict:
@@ -64,15 +54,13 @@ def parse_overrides(pairs: list[str]) -> dict:
 
 def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=None,
         progress=True, memory=True):
-    cases = load_suite(suite_dir)[:n_cases] if n_cases else load_suite(suite_dir)
-    src = os.path.join(suite_dir, "source")
-    template_lm = read_landmarks(os.path.join(src, "template_landmarks.json"))
+    cases = load_index(suite_dir, n_cases)
     targets = {}
     results = {}
     total = len(methods) * len(resolutions) * len(cases)
     bar = Progress(total, enabled=progress)
     for res in resolutions:
-        tm = read_mesh(os.path.join(src, f"template_{res}.ply"))
+        tm, template_lm = source_template(suite_dir, res)
         for mname in methods:
             method, preset = METHODS[mname]
             opts = Options.preset(preset, seed=seed, **(overrides or {}))
@@ -80,11 +68,8 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
             for c in cases:
                 cid = c["id"]
                 if cid not in targets:
-                    with open(os.path.join(suite_dir, "cases", cid + ".json")) as f:
-                        truth = json.load(f)
-                    targets[cid] = (read_mesh(os.path.join(suite_dir, "cases", cid + ".ply")), truth)
-                mesh, truth = targets[cid]
-                to_mm = 1.0 if truth.get("units") == "mm" else 1000.0
+                    targets[cid] = load_case(suite_dir, cid)
+                mesh, truth, to_mm = targets[cid]
                 call = lambda: predict_landmarks(tm.vertices, template_lm, mesh.vertices,  # noqa: E731
                                                  template_faces=tm.faces, target_faces=mesh.faces,
                                                  options=opts, method=method)
@@ -123,25 +108,18 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
 
 
 def format_table(results, resolutions) -> str:
-    methods = list(results)
-    w = 22
-    lines = ["landmark error, mm: mean / median (failures > 15 mm)",
-             "method".ljust(8) + "".join(r.rjust(w) for r in resolutions)]
-    for m in methods:
-        cells = []
-        for r in resolutions:
-            x = results[m].get(r)
-            cells.append("-" if x is None else f"{x['mean_mm']:.2f} / {x['median_mm']:.2f} ({x['failures']})")
-        lines.append(m.ljust(8) + "".join(c.rjust(w) for c in cells))
-    lines += ["", "cost: median seconds per case / peak MiB",
-              "method".ljust(8) + "".join(r.rjust(w) for r in resolutions)]
-    for m in methods:
-        cells = []
-        for r in resolutions:
-            x = results[m].get(r)
-            cells.append("-" if x is None else f"{x['seconds_median']:.2f} s / {x['peak_mib']:.0f} MiB")
-        lines.append(m.ljust(8) + "".join(c.rjust(w) for c in cells))
-    return "\n".join(lines)
+    def table(title, cell):
+        w = 22
+        lines = [title, "method".ljust(8) + "".join(r.rjust(w) for r in resolutions)]
+        for m in results:
+            cells = ["-" if results[m].get(r) is None else cell(results[m][r]) for r in resolutions]
+            lines.append(m.ljust(8) + "".join(c.rjust(w) for c in cells))
+        return lines
+    acc = table("landmark error, mm: mean / median (failures > 15 mm)",
+                lambda x: f"{x['mean_mm']:.2f} / {x['median_mm']:.2f} ({x['failures']})")
+    cost = table("cost: median seconds per case / peak MiB",
+                 lambda x: f"{x['seconds_median']:.2f} s / {x['peak_mib']:.0f} MiB")
+    return "\n".join(acc + [""] + cost)
 
 
 def main(argv=None) -> int:

@@ -5,7 +5,6 @@ foreach_get/foreach_set are flat float32/int32 (the fast path; a (n, 3) array
 is read as n values). matrix_world is refreshed with view_layer.update()
 before it is read, since objects created in the same script carry a stale one.
 """
-from __future__ import annotations
 
 import bpy
 import numpy as np

@@ -24,22 +24,14 @@ from .core.landmarks import read_landmarks
 from .core.measurements import NEEDS, foot_frame, foot_measurements, measurement_values
 from .core.meshio import read_mesh
 from .progress import Progress
+from .suite import iter_cases, load_index, source_template
 
 
 def measurement_errors(suite_dir: str, n_cases=None, resolution="5k", options=None, progress=True):
-    src = os.path.join(suite_dir, "source")
-    tm = read_mesh(os.path.join(src, f"template_{resolution}.ply"))
-    lm = read_landmarks(os.path.join(src, "template_landmarks.json"))
-    with open(os.path.join(suite_dir, "index.json")) as f:
-        cases = json.load(f)["cases"][:n_cases] if n_cases else json.load(f)["cases"]
+    tm, lm = source_template(suite_dir, resolution)
     rows = {}
-    bar = Progress(len(cases), enabled=progress)
-    for c in cases:
-        cid = c["id"]
-        m = read_mesh(os.path.join(suite_dir, "cases", cid + ".ply"))
-        with open(os.path.join(suite_dir, "cases", cid + ".json")) as f:
-            truth = json.load(f)
-        to_mm = 1.0 if truth.get("units") == "mm" else 1000.0
+    bar = Progress(len(load_index(suite_dir, n_cases)), enabled=progress)
+    for cid, m, truth, to_mm in iter_cases(suite_dir, n_cases):
         r = predict_landmarks(tm.vertices, lm, m.vertices, template_faces=tm.faces,
                               target_faces=m.faces, options=options or Options())
         true = measurement_values(foot_measurements(truth["landmarks"], m.vertices, m.faces))
@@ -93,7 +85,7 @@ def draw_figure(path: str, template_ply: str, landmarks_json: str) -> None:
         ax.set_xlabel("mm")
     # top view: axis, length, ball width, heel width section, toe angle
     top.plot([0, L * 1000], [0, 0], "k--", lw=1)
-    top.annotate(f"foot axis (heel -> 2nd toe)", (L * 500, 2), fontsize=8)
+    top.annotate("foot axis (heel -> 2nd toe)", (L * 500, 2), fontsize=8)
     tip = max(("big_toe_tip", "toe2_tip", "toe3_tip", "toe4_tip", "toe5_tip"), key=lambda t: P[t][0])
     top.annotate("", xy=(P[tip][0] * 1000, -60), xytext=(0, -60),
                  arrowprops=dict(arrowstyle="<->", color="tab:blue"))

@@ -4,7 +4,6 @@ Thin: gather world-space arrays from the scene, call core.predict_landmarks,
 write the answer into new objects. The user's template and scan are only read;
 every result goes into a new collection.
 """
-from __future__ import annotations
 
 import os
 import time
@@ -275,12 +274,4 @@ class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
 
 classes = (FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_export_landmarks)
 
-
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,5 +1,4 @@
 """The sidebar: View3D > Sidebar > Foot."""
-from __future__ import annotations
 
 import bpy
 
@@ -7,12 +6,15 @@ from . import convert
 from .props import copy_options
 
 
-class FOOTLM_PT_main(bpy.types.Panel):
-    bl_label = "Foot Landmarks"
-    bl_idname = "FOOTLM_PT_main"
+class _FootPanel:
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "Foot"
+
+
+class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
+    bl_label = "Foot Landmarks"
+    bl_idname = "FOOTLM_PT_main"
 
     def draw(self, context):
         s = context.scene.footlandmarks
@@ -44,12 +46,9 @@ class FOOTLM_PT_main(bpy.types.Panel):
             copy_options(s, op)
 
 
-class FOOTLM_PT_landmarks(bpy.types.Panel):
+class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
     bl_label = "Landmarks of Active Object"
     bl_idname = "FOOTLM_PT_landmarks"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "Foot"
     bl_parent_id = "FOOTLM_PT_main"
 
     def draw(self, context):
@@ -76,12 +75,9 @@ class FOOTLM_PT_landmarks(bpy.types.Panel):
         row.operator("footlandmarks.export_landmarks", icon='EXPORT', text="Export")
 
 
-class FOOTLM_PT_measurements(bpy.types.Panel):
+class FOOTLM_PT_measurements(_FootPanel, bpy.types.Panel):
     bl_label = "Measurements"
     bl_idname = "FOOTLM_PT_measurements"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "Foot"
     bl_parent_id = "FOOTLM_PT_main"
 
     def draw(self, context):
@@ -111,12 +107,4 @@ class FOOTLM_PT_measurements(bpy.types.Panel):
 
 classes = (FOOTLM_PT_main, FOOTLM_PT_landmarks, FOOTLM_PT_measurements)
 
-
-def register():
-    for c in classes:
-        bpy.utils.register_class(c)
-
-
-def unregister():
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+register, unregister = bpy.utils.register_classes_factory(classes)

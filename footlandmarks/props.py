@@ -1,5 +1,4 @@
 """Registration settings shared by the sidebar panel and the predict operator."""
-from __future__ import annotations
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
@@ -77,13 +76,14 @@ class FOOTLM_PG_settings(RegistrationOptions, bpy.types.PropertyGroup):
 classes = (FOOTLM_PG_settings,)
 
 
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
 def register():
-    for c in classes:
-        bpy.utils.register_class(c)
+    _register_classes()
     bpy.types.Scene.footlandmarks = PointerProperty(type=FOOTLM_PG_settings)
 
 
 def unregister():
     del bpy.types.Scene.footlandmarks
-    for c in reversed(classes):
-        bpy.utils.unregister_class(c)
+    _unregister_classes()

@@ -15,46 +15,32 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 import numpy as np
 
 from .core import Options
-from .core.landmarks import landmark_error, read_landmarks
-from .core.meshio import read_mesh
+from .core.landmarks import landmark_error
 from .core.templates import Template, predict_with_templates
 from .progress import Progress
+from .suite import iter_cases, load_case, load_index, source_template
 
 
 def load_templates(suite_dir: str, extra_dir: str, n_extra: int) -> list[Template]:
-    src = os.path.join(suite_dir, "source")
-    m = read_mesh(os.path.join(src, "template_5k.ply"))
-    out = [Template("suite_template", m.vertices, read_landmarks(os.path.join(src, "template_landmarks.json")),
-                    m.faces)]
-    with open(os.path.join(extra_dir, "index.json")) as f:
-        extra = [c for c in json.load(f)["cases"] if c["form"] == "mesh" and c["side"] == "left"]
+    m, lm = source_template(suite_dir, "5k")
+    out = [Template("suite_template", m.vertices, lm, m.faces)]
+    extra = [c for c in load_index(extra_dir) if c["form"] == "mesh" and c["side"] == "left"]
     for c in extra[:n_extra]:
-        mm = read_mesh(os.path.join(extra_dir, "cases", c["id"] + ".ply"))
-        with open(os.path.join(extra_dir, "cases", c["id"] + ".json")) as f:
-            lm = json.load(f)["landmarks"]
-        out.append(Template("extra_" + c["id"], mm.vertices, lm, mm.faces))
+        mm, truth, _ = load_case(extra_dir, c["id"])
+        out.append(Template("extra_" + c["id"], mm.vertices, truth["landmarks"], mm.faces))
     return out
 
 
 def evaluate(suite_dir, templates, n_cases=None, options=None, progress=True):
-    with open(os.path.join(suite_dir, "index.json")) as f:
-        cases = json.load(f)["cases"]
-    cases = cases[:n_cases] if n_cases else cases
     per = {}
     spreads, errs = [], []
-    bar = Progress(len(cases), enabled=progress)
-    for c in cases:
-        cid = c["id"]
-        m = read_mesh(os.path.join(suite_dir, "cases", cid + ".ply"))
-        with open(os.path.join(suite_dir, "cases", cid + ".json")) as f:
-            truth = json.load(f)
-        to_mm = 1.0 if truth.get("units") == "mm" else 1000.0
+    bar = Progress(len(load_index(suite_dir, n_cases)), enabled=progress)
+    for cid, m, truth, to_mm in iter_cases(suite_dir, n_cases):
         multi = predict_with_templates(templates, m.vertices, target_faces=m.faces, options=options)
         e = {name: landmark_error(r.landmarks, truth["landmarks"], to_mm)[0]
              for name, r in multi.results.items()}

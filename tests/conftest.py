@@ -31,23 +31,23 @@ def data_dir():
     return _require(DATA)
 
 
-@pytest.fixture(scope="session")
-def template_2k(standard_dir):
-    """(vertices, faces, landmarks dict) of the footbench 2k template."""
+def _template(standard_dir, resolution):
+    """(vertices, faces, landmarks dict) of a footbench source template."""
     from footlandmarks.core.meshio import read_mesh
-    m = read_mesh(os.path.join(standard_dir, "source", "template_2k.ply"))
+    m = read_mesh(os.path.join(standard_dir, "source", f"template_{resolution}.ply"))
     with open(os.path.join(standard_dir, "source", "template_landmarks.json")) as f:
         lm = json.load(f)["landmarks"]
     return m.vertices, m.faces, {k: np.array(v) for k, v in lm.items()}
+
+
+@pytest.fixture(scope="session")
+def template_2k(standard_dir):
+    return _template(standard_dir, "2k")
 
 
 @pytest.fixture(scope="session")
 def template_5k(standard_dir):
-    from footlandmarks.core.meshio import read_mesh
-    m = read_mesh(os.path.join(standard_dir, "source", "template_5k.ply"))
-    with open(os.path.join(standard_dir, "source", "template_landmarks.json")) as f:
-        lm = json.load(f)["landmarks"]
-    return m.vertices, m.faces, {k: np.array(v) for k, v in lm.items()}
+    return _template(standard_dir, "5k")
 
 
 def load_case(standard_dir, case_id):

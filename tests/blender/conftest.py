@@ -8,7 +8,6 @@ is a scratch directory: nothing touches the developer's own Blender.
 import csv
 import os
 import shutil
-import sys
 import tempfile
 
 import numpy as np

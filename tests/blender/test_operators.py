@@ -1,6 +1,5 @@
 """The operators headless: predict on real data, bad contexts, landmark import/export."""
 import json
-import os
 
 import numpy as np
 import pytest

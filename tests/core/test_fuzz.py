@@ -1,6 +1,5 @@
 """Property test: any input either gives a Result or raises the clear FootLandmarksError."""
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from footlandmarks.core import Options, predict_landmarks
+from footlandmarks.core import predict_landmarks
 from footlandmarks.core.geometry import Similarity, rotation_about
 from footlandmarks.core.landmarks import landmark_error
 from tests.conftest import load_case
