@@ -106,3 +106,11 @@ def test_paper_preset_end_to_end(template_2k, standard_dir):
     m, truth = load_case(standard_dir, "case_006")
     r = predict_landmarks(V, lm, m.vertices, template_faces=F, options=Options.paper(iterations=10))
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 15.0
+
+
+def test_results_are_deterministic_for_a_seed(template_2k, standard_dir):
+    V, F, lm = template_2k
+    m, _ = load_case(standard_dir, "case_009")
+    a = predict_landmarks(V, lm, m.vertices, template_faces=F, seed=3, **FAST)
+    b = predict_landmarks(V, lm, m.vertices, template_faces=F, seed=3, **FAST)
+    assert np.array_equal(a.landmark_array, b.landmark_array)
