@@ -93,9 +93,9 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     to_mm = 1.0 if a.units == "mm" else 1000.0
-    print(f"left scan  -> detected {rl.target_side} (likelihood gap {rl.side_margin:.3f}), "
+    print(f"left scan  -> detected {rl.target_side} (side score {rl.side_margin:.2f}), "
           f"{rl.seconds:.1f} s, fit residual {rl.fit_residual * to_mm:.2f} mm")
-    print(f"right scan -> detected {rr.target_side} (likelihood gap {rr.side_margin:.3f}), "
+    print(f"right scan -> detected {rr.target_side} (side score {rr.side_margin:.2f}), "
           f"{rr.seconds:.1f} s, fit residual {rr.fit_residual * to_mm:.2f} mm")
     print("left/right disagreement per landmark (mirrored right vs left), mm:")
     for n, d in dis.items():

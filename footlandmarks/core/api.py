@@ -30,12 +30,12 @@ from .graph import build_graph, deform
 from .measurements import foot_measurements
 from .options import Options
 from .registration import Stage, fit_graph
-from .rigid import (cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd, pca_starts,
-                    symmetric_fit_score)
+from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd,
+                    pca_starts, symmetric_fit_score)
 
 METHODS = ("graph", "icp", "cpd")
 MIRROR = np.diag([-1.0, 1.0, 1.0])   # any reflection will do: the rigid stage finds the rotation
-SIDE_MARGIN = 0.1                    # CPD log-likelihood gap (per point) below which the side is uncertain
+SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 
 
 @dataclass
@@ -53,7 +53,7 @@ class Result:
     coverage: float                      # fraction of the template the scan covers
     side: str                            # "same" as the template, or "mirrored"
     target_side: str | None              # "left" / "right" when the template's side is given
-    side_margin: float                   # CPD log-likelihood gap between the two sides (auto only)
+    side_margin: float                   # how clearly the side was decided (auto only; < 1 is uncertain)
     iterations: int
     energy: float                        # final E_total (normalised frame) for the last correspondences
     energy_trace: list                   # E_total at the end of each stiffness stage
@@ -212,11 +212,16 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
 # ----------------------------------------------------------------------------- stages
 
 def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
-    """(T template_n -> target_n, mirrored?, likelihood margin, CPD sigma^2).
+    """(T template_n -> target_n, mirrored?, side score margin, CPD sigma^2).
 
     side="auto" fits the template and its mirror image and keeps the likelier:
     a right foot is a mirrored left foot, and the landmark names stay right
-    (the medial extreme of the mirror is still medial).
+    (the medial extreme of the mirror is still medial). The decision adds three
+    votes, each scaled by its typical gap between the right and the wrong side
+    on footbench: the CPD log-likelihood (0.3 per point), the trimmed symmetric
+    surface distance after the ICP polish (0.006) and the same after an affine
+    polish (0.005). Each alone got one or two of 120 full-foot cases wrong;
+    together, none.
     """
     sides = {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
     fits = {}
@@ -224,20 +229,27 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
             T, score = _icp_baseline(Xn, Vs, rng)
-            fits[mirrored] = (score, T, None)
-        else:
-            rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
-                                  n_fine=opts.cpd_points, scale_bounds=opts.scale_bounds)
-            fits[mirrored] = (rig.cpd.objective, rig.transform, rig.cpd.sigma2)
-    mirrored = min(fits, key=lambda k: fits[k][0])
-    margin = abs(fits[True][0] - fits[False][0]) if len(fits) == 2 else float("nan")
-    _, T, sigma2 = fits[mirrored]
-    if method != "icp":
+            fits[mirrored] = (np.array([score / 0.006, 0.0, 0.0]), T, None)
+            continue
+        rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
+                              n_fine=opts.cpd_points, scale_bounds=opts.scale_bounds)
         # CPD on subsets with an outlier weight leaves a small bias (scale a little low); a
         # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
-        Vs = Vn @ MIRROR.T if mirrored else Vn
-        T, _, _ = icp_scaled(Xn, Vs[even_subsample(Vs, 4000, rng)], T, max_iter=30, trim=0.9,
+        Vp = Vs[even_subsample(Vs, 4000, rng)]
+        T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=30, trim=0.9,
                              scale_bounds=opts.scale_bounds)
+        votes = [rig.cpd.objective / 0.3]
+        if len(sides) == 2:
+            Y = T.apply(Vp)
+            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)))
+            votes += [symmetric_fit_score(Y, Xn) / 0.006, symmetric_fit_score(A.apply(Y), Xn) / 0.005]
+        fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2)
+    if len(fits) == 2:
+        gap = float(np.sum(fits[True][0] - fits[False][0]))     # > 0: the mirror fits worse
+        mirrored, margin = gap < 0, abs(gap)
+    else:
+        mirrored, margin = sides[0], float("nan")
+    _, T, sigma2 = fits[mirrored]
     return T, mirrored, margin, sigma2
 
 
@@ -311,7 +323,7 @@ def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit) -> list[str]:
                    f"{' (the limit)' if opts.scale_bounds else ''}: is it a foot, and the right "
                    "template? Check the fit before trusting the landmarks")
     if opts.side == "auto" and np.isfinite(margin) and margin < SIDE_MARGIN:
-        out.append(f"left/right is uncertain (likelihood gap {margin:.3f}); took the "
+        out.append(f"left/right is uncertain (side score {margin:.2f}); took the "
                    f"{'mirrored' if mirrored else 'same'} side. Set the side if you know it")
     if diag["coverage"] < 0.6:
         out.append(f"the scan covers only {100 * diag['coverage']:.0f}% of the template (a partial "

@@ -149,7 +149,7 @@ def _trimmed_mean(d, trim):
 
 def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w: float = 0.1,
                     n_coarse: int = 200, n_fine: int = 600, coarse_iter: int = 25,
-                    fine_iter: int = 30, n_roll: int = 4, keep: int = 1,
+                    fine_iter: int = 30, n_roll: int = 4, keep: int = 2,
                     extra_starts: list[Similarity] | None = None, scale: bool = True,
                     select: str = "nll", scale_bounds: tuple | None = None) -> RigidFit:
     """Run CPD from several PCA-based starts on small subsets, refine the best few, keep the best.
