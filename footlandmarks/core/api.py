@@ -232,16 +232,16 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
             fits[mirrored] = (np.array([score / 0.006, 0.0, 0.0]), T, None)
             continue
         rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
-                              n_fine=opts.cpd_points, scale_bounds=opts.scale_bounds)
+                              scale_bounds=opts.scale_bounds)
         # CPD on subsets with an outlier weight leaves a small bias (scale a little low); a
         # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
-        Vp = Vs[even_subsample(Vs, 4000, rng)]
-        T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=30, trim=0.9,
+        Vp = Vs[even_subsample(Vs, 2500, rng)]
+        T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=20, trim=0.9, tol=1e-5,
                              scale_bounds=opts.scale_bounds)
         votes = [rig.cpd.objective / 0.3]
         if len(sides) == 2:
             Y = T.apply(Vp)
-            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)))
+            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6)
             votes += [symmetric_fit_score(Y, Xn) / 0.006, symmetric_fit_score(A.apply(Y), Xn) / 0.005]
         fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2)
     if len(fits) == 2:

@@ -35,7 +35,7 @@ class Options:
     template_side: str | None = None  # "left" / "right": the template's side, to name the scan's
     affine: bool = True               # affine CPD after the rigid CPD (ours)
     cpd_w: float = 0.1                # CPD outlier weight
-    cpd_points: int = 600             # points per set in the rigid (fine) and affine CPD
+    cpd_points: int = 600             # points per set in the affine CPD
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
                                       # keeps a partial scan from shrinking the template
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)

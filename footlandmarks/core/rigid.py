@@ -148,8 +148,8 @@ def _trimmed_mean(d, trim):
 
 
 def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w: float = 0.1,
-                    n_coarse: int = 200, n_fine: int = 600, coarse_iter: int = 25,
-                    fine_iter: int = 30, n_roll: int = 4, keep: int = 2,
+                    n_coarse: int = 150, n_fine: int = 400, coarse_iter: int = 20,
+                    fine_iter: int = 25, n_roll: int = 4, keep: int = 2,
                     extra_starts: list[Similarity] | None = None, scale: bool = True,
                     select: str = "nll", scale_bounds: tuple | None = None) -> RigidFit:
     """Run CPD from several PCA-based starts on small subsets, refine the best few, keep the best.
