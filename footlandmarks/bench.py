@@ -28,6 +28,7 @@ import numpy as np
 
 from .core import Options, predict_landmarks
 from .core.errors import FootLandmarksError
+from .core.options import OPTION_NAMES
 from .core.landmarks import landmark_error
 from .progress import Progress
 from .suite import load_case, load_index, source_template
@@ -45,6 +46,8 @@ def parse_overrides(pairs: list[str]) -> dict:
         if "=" not in p:
             raise SystemExit(f"--set expects key=value, got {p!r}")
         k, v = p.split("=", 1)
+        if k not in OPTION_NAMES:
+            raise SystemExit(f"--set: unknown option {k!r}; options are: {', '.join(OPTION_NAMES)}")
         try:
             out[k] = ast.literal_eval(v)
         except (ValueError, SyntaxError):

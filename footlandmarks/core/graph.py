@@ -7,15 +7,14 @@ k nearest nodes:
     w_j(v) = (1/|v - n_j|) / sum_i (1/|v - n_i|),
 
 and a point that coincides with a node takes that node alone. Node j's
-smoothness neighbours are its nearest nodes (the paper's k nearest; ours can
-drop neighbours that are far apart along the surface, see ``geodesic_prune``).
+smoothness neighbours are its nearest nodes (the paper: its 10 nearest; ours
+takes more, see Options.graph_neighbors).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .geometry import farthest_point_sampling
@@ -27,11 +26,6 @@ class Blend:
 
     idx: np.ndarray
     w: np.ndarray
-
-    def matrix(self, n_nodes: int) -> sp.csr_matrix:
-        n, k = self.idx.shape
-        rows = np.repeat(np.arange(n), k)
-        return sp.csr_matrix((self.w.ravel(), (rows, self.idx.ravel())), shape=(n, n_nodes))
 
 
 @dataclass
@@ -77,14 +71,10 @@ class DeformationGraph:
 
 def build_graph(V: np.ndarray, n_nodes: int = 500, k: int = 10, neighbors: int = 10,
                 sampling: str = "fps", rng: np.random.Generator | None = None,
-                faces: np.ndarray | None = None, geodesic_prune: float = 0.0,
                 weighting: str = "inverse") -> DeformationGraph:
     """Sample nodes on the template vertices and connect each to its nearest nodes.
 
     sampling: "random" (the paper) or "fps" (farthest-point: an even cover at the same count).
-    geodesic_prune > 0 (ours): drop a neighbour whose distance along the template
-    surface exceeds geodesic_prune times its straight-line distance, so that
-    adjacent toes, touching in space but far apart on the skin, are not tied together.
     """
     rng = rng or np.random.default_rng(0)
     n_nodes = int(min(n_nodes, len(V)))
@@ -98,29 +88,7 @@ def build_graph(V: np.ndarray, n_nodes: int = 500, k: int = 10, neighbors: int =
     kn = min(neighbors, n_nodes - 1)
     _, nb = cKDTree(nodes).query(nodes, k=kn + 1)
     nb = nb.reshape(n_nodes, kn + 1)[:, 1:].astype(np.int64)
-    if geodesic_prune > 0 and faces is not None and len(faces):
-        nb = _prune_by_surface_distance(V, faces, node_vertex, nodes, nb, geodesic_prune)
     return DeformationGraph(nodes, node_vertex, nb, k, weighting)
-
-
-def _prune_by_surface_distance(V, F, node_vertex, nodes, nb, ratio):
-    """Replace neighbours that are far along the mesh with -1 (keeps at least 3 per node)."""
-    from scipy.sparse.csgraph import dijkstra
-    e = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    length = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
-    G = sp.csr_matrix((np.r_[length, length], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                      shape=(len(V), len(V)))
-    eu = np.linalg.norm(nodes[nb] - nodes[:, None], axis=2)
-    limit = float(eu.max()) * ratio * 1.5
-    D = dijkstra(G, directed=False, indices=node_vertex, limit=limit)   # (K, n_vertices)
-    geo = D[np.arange(len(nodes))[:, None], node_vertex[nb]]
-    bad = geo > ratio * eu
-    order = np.argsort(np.where(bad, 1, 0), axis=1, kind="stable")
-    bad_sorted = np.take_along_axis(bad, order, axis=1)
-    out = np.take_along_axis(nb, order, axis=1)
-    bad_sorted[:, :3] = False      # never leave a node with fewer than three neighbours
-    out[bad_sorted] = -1
-    return out
 
 
 def deform(P: np.ndarray, blend: Blend, nodes: np.ndarray, R: np.ndarray, T: np.ndarray) -> np.ndarray:

@@ -99,7 +99,6 @@ class NodewiseSolver:
         K = graph.n_nodes
         self.ej, self.ek = graph.edges()
         self.e = graph.nodes[self.ek] - graph.nodes[self.ej]              # n_k - n_j per edge
-        self.W = blend.matrix(K)                                            # n x K
         E = len(self.ej)
         self.D = sp.csr_matrix((np.r_[np.ones(E), -np.ones(E)],
                                 (np.r_[np.arange(E), np.arange(E)], np.r_[self.ej, self.ek])),

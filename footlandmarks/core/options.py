@@ -23,7 +23,7 @@ class Options:
     iterations: int = 8               # ICP iterations per stiffness stage
     solver: str = "hybrid"            # "hybrid" (sweeps + exact global translations) or "nodewise" (paper)
     tol: float = 2e-4                 # a stage stops when no point moved more than this in an
-                                      # iteration (units of the scan's bounding-box diagonal)
+                                      # iteration (in template lengths: 0.05 mm on a 26 cm foot)
     max_fit_points: int | None = 3000  # template points in the data term (None = all: paper)
     # --- correspondences (the paper: closest point, point-to-point)
     tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
@@ -47,8 +47,9 @@ class Options:
     @staticmethod
     def paper(**overrides) -> "Options":
         """The method as published: random nodes, one stiffness, closest points, node-wise solver."""
-        base = Options(n_nodes=500, graph_neighbors=10, node_sampling="random", weighting="inverse", stiffness_schedule=(1.0,), iterations=30,
-                       solver="nodewise", max_fit_points=None, tangential=1.0, reverse=0.0,
+        base = Options(n_nodes=500, graph_neighbors=10, node_sampling="random", weighting="inverse",
+                       stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
+                       max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same",
                        scale_bounds=None)
         return replace(base, **overrides)
@@ -59,7 +60,8 @@ class Options:
             return replace(Options(), **overrides)
         if name == "paper":
             return Options.paper(**overrides)
-        raise ValueError(f"unknown preset {name!r}; use 'ours' or 'paper'")
+        from .errors import InputError
+        raise InputError(f"unknown preset {name!r}; use 'ours' or 'paper'")
 
     def replace(self, **changes) -> "Options":
         return replace(self, **changes)
