@@ -147,27 +147,9 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
             affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
-        report(0.15, "deformation graph")
-        # nodes come from at most 10k evenly spread vertices: the same cover, less work at 44k
-        pool = even_subsample(Y, 10000, rng) if len(Y) > 12000 else np.arange(len(Y))
-        graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
-                            rng, weighting=opts.weighting)
-        graph.node_vertex = pool[graph.node_vertex]
-        fit_idx = np.arange(len(Y))
-        if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
-            fit_idx = even_subsample(Y, opts.max_fit_points, rng)
-        N = vertex_normals(Y, Fw) if Fw is not None else point_cloud_normals(Y)
-        if Fw is not None and opts.robust:
-            target.orient_like(Y, N)
-        timings["graph"] = time.perf_counter() - t
-        t = time.perf_counter()
-        R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts), tol=opts.tol,
-                                 progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
-        timings["nonrigid"] = time.perf_counter() - t
-        Yd = deform(Y, graph.blend(Y), graph.nodes, R, Tn)
-        LYd = deform(LY, graph.blend(LY), graph.nodes, R, Tn)
+        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng, report, timings)
+        timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
         energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
-        fit_pts = Yd[fit_idx]
     elif method == "cpd":
         t = time.perf_counter()
         report(0.2, "non-rigid CPD")
@@ -262,6 +244,34 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
     return aff.apply(Vw), aff.apply(Lw), A4
+
+
+def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings):
+    """Build the deformation graph on the (aligned) template and fit it; returns the moved
+    template, moved landmarks, the fitted points and the fit trace."""
+    t = time.perf_counter()
+    report(0.15, "deformation graph")
+    # nodes come from at most 10k evenly spread vertices: the same cover, less work at 44k
+    pool = even_subsample(Y, 10000, rng) if len(Y) > 12000 else np.arange(len(Y))
+    graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
+                        rng, weighting=opts.weighting)
+    graph.node_vertex = pool[graph.node_vertex]
+    fit_idx = np.arange(len(Y))
+    if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
+        fit_idx = even_subsample(Y, opts.max_fit_points, rng)
+    if Fw is not None:
+        N = vertex_normals(Y, Fw)
+        if opts.robust:
+            target.orient_like(Y, N)
+    else:
+        N = point_cloud_normals(Y)
+        target.oriented = False          # unsigned template normals: the facing test ignores sign
+    timings["graph"] = time.perf_counter() - t
+    R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts), tol=opts.tol,
+                             progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
+    Yd = deform(Y, graph.blend(Y), graph.nodes, R, Tn)
+    LYd = deform(LY, graph.blend(LY), graph.nodes, R, Tn)
+    return Yd, LYd, Yd[fit_idx], tr
 
 
 def _stages(opts: Options) -> list[Stage]:
