@@ -22,12 +22,10 @@ import numpy as np
 
 from .core import Options, predict_landmarks
 from .core.errors import FootLandmarksError
-from .core.geometry import Similarity, normalizing_similarity
+from .core.geometry import MIRROR, Similarity, normalizing_similarity
 from .core.landmarks import read_landmarks
 from .core.meshio import read_mesh
 from .core.rigid import icp_scaled, multi_start_cpd
-
-MIRROR = np.diag([-1.0, 1.0, 1.0])
 
 
 def mirror_onto(source: np.ndarray, target: np.ndarray, seed: int = 0) -> Similarity:

@@ -24,17 +24,18 @@ from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
-from .geometry import (Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
+from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
                        point_cloud_normals, subsample, vertex_normals)
 from .graph import build_graph, deform
 from .measurements import foot_measurements
 from .options import Options
+from .partial import align_one_sided, flatness, looks_one_sided
 from .registration import Stage, fit_graph
 from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd,
                     pca_starts, symmetric_fit_score)
 
 METHODS = ("graph", "icp", "cpd")
-MIRROR = np.diag([-1.0, 1.0, 1.0])   # any reflection will do: the rigid stage finds the rotation
+ONE_SIDED_SCALE = (0.8, 1.3)          # a sole's length says less about the foot's size   # any reflection will do: the rigid stage finds the rotation
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 
 
@@ -122,7 +123,12 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
 
     t = time.perf_counter()
     report(0.0, "rigid alignment")
-    T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng)
+    one_sided = method == "graph" and (opts.one_sided == "on" or (
+        opts.one_sided == "auto" and looks_one_sided(X, V)))
+    if one_sided:
+        T, mirrored, margin, sigma2 = _one_sided_stage(Xn, Vn, opts, rng)
+    else:
+        T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng)
     timings["rigid"] = time.perf_counter() - t
     # the working frame is the template's normalised (and, if so decided, mirrored) frame:
     # the scan comes to the template, so every setting below means the same for any scan
@@ -139,7 +145,8 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     energy, trace, iterations = float("nan"), [], 0
     Y, LY = Vw, Lw
     if method == "graph":
-        if opts.affine:
+        # a global affine polish would squash a whole template into a one-sided scan
+        if opts.affine and not one_sided:
             t = time.perf_counter()
             report(0.1, "affine alignment")
             Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng)
@@ -167,7 +174,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     if opts.snap_landmarks:
         LYd = _snap(LYd, target, Xw, FX)
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
-    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit)
+    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided)
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
@@ -233,6 +240,15 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
         mirrored, margin = sides[0], float("nan")
     _, T, sigma2 = fits[mirrored]
     return T, mirrored, margin, sigma2
+
+
+def _one_sided_stage(Xn, Vn, opts: Options, rng):
+    """The rigid stage for a scan that saw one side only (core.partial)."""
+    sides = {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
+    fit = align_one_sided(Xn, Vn, rng, sides=sides, n_roll=opts.n_roll, w=opts.cpd_w,
+                          scale_bounds=ONE_SIDED_SCALE)
+    margin = fit.margin if len(sides) == 2 else float("nan")
+    return fit.transform, fit.mirrored, margin, None
 
 
 def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
@@ -310,24 +326,18 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
             "near": near, "spacing": target.spacing}
 
 
-def _flatness(P: np.ndarray) -> float:
-    """Thinnest over longest principal extent (5-95 %): about 0.1 for a sole-only scan, 0.35+ for a foot."""
-    c = P.mean(axis=0)
-    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
-    proj = (P - c) @ Vt.T
-    lo, hi = np.percentile(proj, [5, 95], axis=0)
-    ext = hi - lo
-    return float(ext[2] / ext[0]) if ext[0] > 0 else 0.0
-
-
-def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit) -> list[str]:
+def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided) -> list[str]:
     out = _unit_warnings(V, X)
-    flat_x, flat_t = _flatness(X), _flatness(V)
-    if flat_x < 0.5 * flat_t:
+    flat_x, flat_t = flatness(X), flatness(V)
+    if one_sided:
         out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
-                   f"length, template {100 * flat_t:.0f}%): it looks like a partial scan (only the sole?). "
-                   "A whole-foot template cannot be placed reliably on it; expect large errors")
-    lo, hi = opts.scale_bounds or (0.7, 1.45)
+                   f"length, template {100 * flat_t:.0f}%): registered as a one-sided scan (only the "
+                   "sole?). Landmarks it did not see are extrapolated; expect 5-10 mm errors there")
+    elif flat_x < 0.5 * flat_t:
+        out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
+                   f"length, template {100 * flat_t:.0f}%): it looks like a partial scan (only the sole?), "
+                   "but one_sided is off; expect large errors")
+    lo, hi = (ONE_SIDED_SCALE if one_sided else opts.scale_bounds) or (0.7, 1.45)
     if not lo * 1.01 <= T.s <= hi * 0.99:
         out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's length"
                    f"{' (the limit)' if opts.scale_bounds else ''}: is it a foot, and the right "

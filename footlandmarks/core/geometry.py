@@ -6,6 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+MIRROR = np.diag([-1.0, 1.0, 1.0])   # a left foot <-> a right foot: any reflection will do,
+                                     # the rigid stage finds the rotation
+
 
 @dataclass(frozen=True)
 class Similarity:

@@ -33,6 +33,8 @@ class Options:
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
                                       # "same" as the template (paper), or "mirrored"
     template_side: str | None = None  # "left" / "right": the template's side, to name the scan's
+    one_sided: str = "auto"           # "auto": a scan much flatter than the template (sole only)
+                                      # is aligned to the template's slab (core.partial); "on", "off"
     affine: bool = True               # affine CPD after the rigid CPD (ours)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the affine CPD
@@ -50,7 +52,7 @@ class Options:
         base = Options(n_nodes=500, graph_neighbors=10, node_sampling="random", weighting="inverse",
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
-                       affine=False, snap_landmarks=False, robust=False, side="same",
+                       affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        scale_bounds=None)
         return replace(base, **overrides)
 
@@ -98,6 +100,8 @@ class Options:
             problems.append("cpd_w must be within [0, 1)")
         if self.side not in ("auto", "same", "mirrored"):
             problems.append("side must be 'auto', 'same' or 'mirrored'")
+        if self.one_sided not in ("auto", "on", "off"):
+            problems.append("one_sided must be 'auto', 'on' or 'off'")
         if self.template_side not in (None, "left", "right"):
             problems.append("template_side must be 'left', 'right' or None")
         if self.scale_bounds is not None and not (

@@ -105,3 +105,29 @@ def test_any_pose_and_scale(template_2k, standard_dir):
     r = predict_landmarks(V, lm, T.apply(m.vertices), template_faces=F, **FAST)
     moved = {n: T.apply(np.array(p)[None])[0] for n, p in truth["landmarks"].items()}
     assert landmark_error(r.landmarks, moved, 1000.0 / 37.0)[0] < 10.0
+
+
+def sole_only(standard_dir, cid, template_landmarks, thickness=0.03, mirror=False):
+    """The bottom 3 cm of a footbench case along the foot's own up direction (a plantar scan)."""
+    from footlandmarks.core.rigid import weighted_similarity
+    m, truth = load_case(standard_dir, cid)
+    names = list(template_landmarks)
+    up = weighted_similarity(np.array([template_landmarks[n] for n in names]),
+                             np.array([truth["landmarks"][n] for n in names])).R[:, 2]
+    X = m.vertices
+    h = X @ up
+    flip = np.array([-1.0 if mirror else 1.0, 1.0, 1.0])
+    return X[h < h.min() + thickness] * flip, {n: np.array(p) * flip for n, p in truth["landmarks"].items()}
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_sole_only_scan_is_aligned_to_the_templates_sole(template_2k, standard_dir, mirror):
+    V, F, lm = template_2k
+    X, truth = sole_only(standard_dir, "case_019", lm, mirror=mirror)
+    r = predict_landmarks(V, lm, X, template_faces=F, **FAST)
+    assert r.side == ("mirrored" if mirror else "same")
+    assert any("one-sided" in w for w in r.warnings)
+    err, per = landmark_error(r.landmarks, truth, 1000.0)
+    assert err < 8.0, per                     # before core.partial: 130 mm, turned end to end
+    off = predict_landmarks(V, lm, X, template_faces=F, one_sided="off", **FAST)
+    assert any("one_sided is off" in w for w in off.warnings)

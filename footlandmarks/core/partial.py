@@ -1,0 +1,141 @@
+"""Rigid alignment of a scan that saw the foot from one side only (a sole-only scan).
+
+A plantar scanner, or a foot standing on a glass plate, records the bottom
+few centimetres of the foot: a shallow tray, much flatter than any template.
+Fitting the whole template to it goes wrong in two ways: CPD and ICP pull the
+template's top down into the tray (scale and pose collapse), and a tray fits
+many places on a whole foot about equally well.
+
+What does fit is the template's own slab of the same thickness, seen from
+the same side. So every hypothesis here is a pose *and* a side of the slab:
+the template points within the scan's thickness of its lowest point along the
+scan's thin axis (or of its highest, for the other sign). CPD and a symmetric
+ICP run between the scan and that slab, re-selecting the slab as the pose
+changes, and the hypotheses (start rotations x template mirrored or not x slab
+sign) are ranked by the trimmed symmetric distance between scan and slab.
+
+On the footbench hard suite's sole-only cases (the bottom 3 cm) this takes
+the landmark error from 15-180 mm to 5-9 mm on five of six (docs/benchmarks.md).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import MIRROR, Similarity, even_subsample, pca_frame, subsample
+from .rigid import (_similarity_with_scale, cpd_rigid, pca_starts, symmetric_fit_score,
+                    weighted_similarity)
+
+
+def flatness(P: np.ndarray) -> float:
+    """Thinnest over longest principal extent (5-95 %): about 0.1 for a sole-only scan, 0.35+ for a foot."""
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+    proj = (P - c) @ Vt.T
+    lo, hi = np.percentile(proj, [5, 95], axis=0)
+    ext = hi - lo
+    return float(ext[2] / ext[0]) if ext[0] > 0 else 0.0
+
+
+def looks_one_sided(X: np.ndarray, V: np.ndarray) -> bool:
+    """True when the scan is much flatter than the template: it saw one side only."""
+    return flatness(X) < 0.5 * flatness(V)
+
+
+@dataclass
+class Slab:
+    """The scan's thin axis and thickness: which part of a placed template it can have seen."""
+
+    axis: np.ndarray
+    thickness: float
+
+    @staticmethod
+    def of_scan(X: np.ndarray) -> "Slab":
+        _, E, _ = pca_frame(X)
+        h = X @ E[:, 2]
+        lo, hi = np.percentile(h, [0.5, 99.5])
+        return Slab(E[:, 2], float(hi - lo))
+
+    def mask(self, TY: np.ndarray, sign: float) -> np.ndarray:
+        """Points of the placed template within the thickness of its extreme on side `sign`."""
+        h = sign * (TY @ self.axis)
+        return h <= np.percentile(h, 0.5) + self.thickness
+
+
+def icp_to_slab(X, Y, T: Similarity, slab: Slab, sign: float, iters: int, trim: float = 0.9,
+                scale_bounds=(0.8, 1.3)):
+    """Scaled symmetric ICP between X and the slab of T(Y); returns (T, trimmed symmetric distance)."""
+    tree_x = cKDTree(X)
+    for _ in range(iters):
+        TY = T.apply(Y)
+        m = slab.mask(TY, sign)
+        Ys, TYs = Y[m], TY[m]
+        d1, j = tree_x.query(TYs)
+        d2, i = cKDTree(TYs).query(X)
+        k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
+        src, dst = np.vstack([Ys[k1], Ys[i[k2]]]), np.vstack([X[j[k1]], X[k2]])
+        T = weighted_similarity(src, dst)
+        if not scale_bounds[0] <= T.s <= scale_bounds[1]:
+            T = _similarity_with_scale(src, dst, float(np.clip(T.s, *scale_bounds)))
+    TY = T.apply(Y)
+    return T, symmetric_fit_score(TY[slab.mask(TY, sign)], X, trim)
+
+
+def cpd_to_slab(X, Y, T: Similarity, slab: Slab, sign: float, rounds: int = 4, w: float = 0.1,
+                scale_bounds=(0.8, 1.3)) -> Similarity:
+    """Rigid CPD of the template's slab onto X, the slab re-selected after each round."""
+    sigma2 = None
+    for _ in range(rounds):
+        m = slab.mask(T.apply(Y), sign)
+        r = cpd_rigid(X, Y[m], init=T, w=w, max_iter=15, tol=1e-5, scale_bounds=scale_bounds,
+                      sigma2=sigma2)
+        T, sigma2 = r.transform, max(r.sigma2, 1e-6)
+    return T
+
+
+@dataclass
+class OneSidedFit:
+    transform: Similarity      # template (normalised, mirrored if so) -> scan (normalised)
+    mirrored: bool
+    score: float               # trimmed symmetric scan-slab distance (normalised units)
+    margin: float              # best other-side score minus this one, in side-vote units
+
+
+def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *, sides=(False, True),
+                    n_roll: int = 4, w: float = 0.1, keep: int = 4,
+                    scale_bounds=(0.8, 1.3)) -> OneSidedFit:
+    """Best (pose, mirrored) of the template Vn onto a one-sided scan Xn, both normalised.
+
+    The scale is left freer than for whole feet: a slab's length (toes may rise
+    above it) says less about the foot's size than a whole scan's.
+    """
+    slab = Slab.of_scan(Xn)
+    Xc = Xn[subsample(len(Xn), 300, rng)]
+    Xf = Xn[subsample(len(Xn), 1500, rng)]
+    cands = []
+    for mirrored in sides:
+        Vs = Vn @ MIRROR.T if mirrored else Vn
+        Yc, Yf = Vs[even_subsample(Vs, 600, rng)], Vs[even_subsample(Vs, 3000, rng)]
+        for S in pca_starts(Vs, Xn, n_roll=n_roll):
+            S = Similarity(float(np.clip(S.s, *scale_bounds)), S.R, S.t)
+            for sign in (1.0, -1.0):
+                T = cpd_to_slab(Xc, Yc, S, slab, sign, w=w, scale_bounds=scale_bounds)
+                T, sc = icp_to_slab(Xf, Yf, T, slab, sign, iters=8, scale_bounds=scale_bounds)
+                cands.append((sc, mirrored, sign, T))
+    cands.sort(key=lambda c: c[0])
+    # the few best, refined on denser sets: coarse scores of the right and the wrong side
+    # are often within a few per cent, refined ones less so
+    Xd = Xn[subsample(len(Xn), 4000, rng)]
+    refined = []
+    for _, mirrored, sign, T in cands[:keep]:
+        Vs = Vn @ MIRROR.T if mirrored else Vn
+        Yd = Vs[even_subsample(Vs, 5000, rng)]
+        T, sc = icp_to_slab(Xd, Yd, T, slab, sign, iters=25, scale_bounds=scale_bounds)
+        refined.append((sc, mirrored, T))
+    refined.sort(key=lambda c: c[0])
+    sc, mirrored, T = refined[0]
+    other = [c[0] for c in refined if c[1] != mirrored] or [c[0] for c in cands if c[1] != mirrored]
+    margin = (min(other) - sc) / 0.002 if other else float("nan")
+    return OneSidedFit(T, mirrored, sc, margin)
