@@ -50,6 +50,8 @@ def main(argv=None) -> int:
     b.add_argument("--template-object", help="which mesh in the .blend is the template")
     b.add_argument("--all-templates", action="store_true",
                    help="use every annotated mesh in the .blend as a template")
+    b.add_argument("--combine", choices=["best", "median"], default="best",
+                   help="with several templates: the best fit's landmarks, or the per-landmark median")
     b.add_argument("--scans", required=True, help="folder of PLY/OBJ/STL scans")
     b.add_argument("--out", required=True, help="output folder")
     b.add_argument("--blend", action="store_true", help="also save results.blend with everything")
@@ -61,7 +63,7 @@ def main(argv=None) -> int:
         opts = _options(a)
         if a.command == "batch":
             failed = run_batch(a.template, a.landmarks, a.scans, a.out, opts, a.blend, a.template_object,
-                               a.all_templates)
+                               a.all_templates, combine=a.combine)
             return 1 if failed else 0
         return run_demo(a.out, opts)
     except (BatchError, FootLandmarksError) as e:

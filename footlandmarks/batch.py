@@ -106,7 +106,7 @@ def list_scans(scan_dir: str) -> list[str]:
     return scans
 
 
-def predict_file(templates: list, scan_path: str, options, keep: bool):
+def predict_file(templates: list, scan_path: str, options, keep: bool, combine: str = "best"):
     """Register the template(s) onto one scan file; returns (summary row, result)."""
     import bpy
     from . import convert
@@ -116,7 +116,8 @@ def predict_file(templates: list, scan_path: str, options, keep: bool):
     mesh = read_mesh(scan_path)
     scan = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
     try:
-        made = run_prediction(bpy.context, templates[0], scan, options, extra_templates=templates[1:])
+        made = run_prediction(bpy.context, templates[0], scan, options, extra_templates=templates[1:],
+                              combine=combine)
     except UserError:
         if not keep:
             _remove(scan)
@@ -126,7 +127,8 @@ def predict_file(templates: list, scan_path: str, options, keep: bool):
     row = {"scan": name, "status": "ok", "error": "", "seconds": round(time.perf_counter() - t0, 3),
            "side": summ["side"], "side_margin": summ["side_margin"], "iterations": r.iterations,
            "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
-           "energy": r.energy, "template": made["template"], "warnings": " | ".join(r.warnings)}
+           "energy": r.energy, "template": made["template"],
+           "combine": combine if len(templates) > 1 else "", "warnings": " | ".join(r.warnings)}
     for k, v in r.measurement_values.items():
         row[f"measure_{k}"] = v if v is not None else ""
     for n in r.names:
@@ -162,7 +164,7 @@ def _remove(ob):
 
 
 def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_blend=False,
-              object_name=None, all_templates=False, stream=sys.stdout) -> int:
+              object_name=None, all_templates=False, stream=sys.stdout, combine: str = "best") -> int:
     """Returns the number of scans that failed."""
     require_bpy()
     import bpy
@@ -174,7 +176,7 @@ def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_b
     for path in scans:
         name = os.path.splitext(os.path.basename(path))[0]
         try:
-            row, r = predict_file(templates, path, options, keep=save_blend)
+            row, r = predict_file(templates, path, options, keep=save_blend, combine=combine)
             write_result_files(out_dir, name, r, scan=os.path.basename(path))
             print(f"{name}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}", file=stream)
         except Exception as e:        # one bad scan never ends the batch

@@ -81,7 +81,8 @@ def _template_arrays(template, depsgraph):
     return Template(template.name, V, landmarks, F)
 
 
-def run_prediction(context, template, target, options, progress=None, extra_templates=()) -> dict:
+def run_prediction(context, template, target, options, progress=None, extra_templates=(),
+                   combine: str = "best") -> dict:
     """Register template (and any extra templates) onto target and write the results.
 
     With extra templates every one is registered, the best fit is written, and
@@ -102,7 +103,7 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
                                        target_faces=FX, options=options, progress=progress)
         else:
             multi = predict_with_templates(templates, X, target_faces=FX, options=options)
-            result, spread, quality = multi.best, multi.spread, multi.fit_quality
+            result, spread, quality = multi.combined(combine, X, FX), multi.spread, multi.fit_quality
             t = next(tp for tp in templates if tp.name == multi.chosen)
     except FootLandmarksError as e:
         raise UserError(str(e)) from None
@@ -174,7 +175,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                 extra = [o for o in templates_in(self.templates, target) if o is not template]
             made = run_prediction(context, template, target, to_options(self),
                                   progress=lambda f, stage: wm.progress_update(int(100 * f)),
-                                  extra_templates=extra)
+                                  extra_templates=extra, combine=self.combine.lower())
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
@@ -186,7 +187,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             self.report({'WARNING'}, w)
         side = "mirrored template (opposite foot)" if r.side == "mirrored" else "same side as template"
         if made["fit_quality"] is not None:
-            side += f"; best of {len(made['fit_quality'])} templates: '{made['template']}'"
+            side += (f"; best of {len(made['fit_quality'])} templates: '{made['template']}'"
+                     + (", landmarks = median over templates" if self.combine == 'MEDIAN' else ""))
         self.report({'INFO'}, f"Predicted {len(r.names)} landmarks on '{target.name}' in "
                               f"{time.perf_counter() - t0:.1f} s: {side}, fit residual "
                               f"{r.fit_residual:.4g}, farthest landmark {worst:.4g} from the scan "

@@ -23,6 +23,8 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         col.prop(s, "template")
         col.prop(s, "target")
         col.prop(s, "templates")
+        if s.templates is not None:
+            col.prop(s, "combine")
         box = layout.box()
         box.prop(s, "preset")
         box.prop(s, "side")

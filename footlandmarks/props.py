@@ -43,9 +43,14 @@ class RegistrationOptions:
         ('SAME', "Same as Template", "The scan is the same foot (left/right) as the template"),
         ('MIRRORED', "Opposite", "The scan is the other foot: mirror the template")],
         description="Left/right handling")
+    combine: EnumProperty(name="Combine", default='BEST', items=[
+        ('BEST', "Best Fit", "Landmarks of the template that fits the scan best"),
+        ('MEDIAN', "Median", "Per-landmark median over all templates (needs 3 or more to help; "
+         "more accurate on footbench)")],
+        description="With several templates: how their predictions become one")
 
 
-OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side")
+OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side", "combine")
 
 
 def to_options(p) -> Options:

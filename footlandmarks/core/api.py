@@ -64,6 +64,7 @@ class Result:
     options: Options
     warnings: list = field(default_factory=list)
     measurements: dict = field(default_factory=dict)   # name -> Measurement (core.measurements)
+    in_scan_distance: float = float("nan")   # a landmark this close to the scan counts as seen
 
     @property
     def landmarks(self) -> dict:
@@ -195,7 +196,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         target_side=target_side, side_margin=float(margin), iterations=int(iterations),
         energy=float(energy), energy_trace=[float(e) for e in trace],
         seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
-        warnings=warnings, measurements=measurements)
+        warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit))
 
 
 # ----------------------------------------------------------------------------- stages

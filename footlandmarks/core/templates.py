@@ -13,13 +13,15 @@ shape, where they disagree it is not.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .api import Result, predict_landmarks
-from .errors import FootLandmarksError, LandmarkError
+from .errors import FootLandmarksError, InputError, LandmarkError
+from .geometry import closest_points_on_mesh
+from .measurements import foot_measurements
 from .options import Options
 
 
@@ -48,6 +50,35 @@ class MultiResult:
         """The per-landmark median over templates (an alternative to the best template)."""
         return {n: np.median([r.landmarks[n] for r in self.results.values()], axis=0)
                 for n in self.spread}
+
+    def combined(self, combine: str, target_points, target_faces=None) -> Result:
+        """The result to hand to a user: the best template's ("best"), or with its landmarks
+        replaced by the per-landmark median over templates ("median"; footbench: 2.5 mm
+        against 2.8 mm for best with four templates, docs/benchmarks.md).
+
+        The median result keeps the best template's fit (deformed vertices, diagnostics)
+        and recomputes what depends on the landmarks: the distances to the scan, which
+        landmarks the scan saw (the best fit's threshold) and the measurements.
+        Only the landmarks all templates share are kept.
+        """
+        if combine == "best":
+            return self.best
+        if combine != "median":
+            raise InputError(f"unknown combine {combine!r}; use 'best' or 'median'")
+        best = self.best
+        names = list(self.spread)
+        P = np.array([self.consensus[n] for n in names])
+        X = np.asarray(target_points, float)
+        if target_faces is not None and len(target_faces):
+            dist = closest_points_on_mesh(X, np.asarray(target_faces), P)[1]
+        else:
+            dist = cKDTree(X).query(P)[0]
+        near = best.in_scan_distance
+        lm = dict(zip(names, P))
+        return replace(best, names=names, landmark_array=P,
+                       landmark_distance={n: float(d) for n, d in zip(names, dist)},
+                       landmark_in_scan={n: bool(d <= near) for n, d in zip(names, dist)},
+                       measurements=foot_measurements(lm, X, target_faces) if best.measurements else {})
 
 
 def fit_quality(result: Result, target_points: np.ndarray) -> float:

@@ -5,6 +5,7 @@ manifest inside) in a scratch local repository, then enabled, so the code runs
 as bl_ext.<repo>.footlandmarks exactly as users get it. Blender's user folder
 is a scratch directory: nothing touches the developer's own Blender.
 """
+import atexit
 import csv
 import os
 import shutil
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 _USER = tempfile.mkdtemp(prefix="footlm-blender-user-")
+atexit.register(shutil.rmtree, _USER, True)
 os.environ.setdefault("BLENDER_USER_RESOURCES", _USER)
 
 bpy = pytest.importorskip("bpy", reason="the bpy module (pip install bpy==5.0.1) is needed")
@@ -36,6 +38,7 @@ def stage_extension(dest_root: str) -> str:
 @pytest.fixture(scope="session")
 def addon():
     root = tempfile.mkdtemp(prefix="footlm-ext-repo-")
+    atexit.register(shutil.rmtree, root, True)
     stage_extension(root)
     bpy.ops.preferences.extension_repo_add(name="footlm_tests", type='LOCAL',
                                            use_custom_directory=True, custom_directory=root)

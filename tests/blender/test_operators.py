@@ -235,3 +235,15 @@ def test_predict_with_a_template_collection(scene_with_find):
     assert fit["footlandmarks_fit_quality_FIND_template"] < fit["footlandmarks_fit_quality_rough_template"]
     with pytest.raises(RuntimeError, match="no collection named"):
         bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, templates="nope")
+    # the median of two templates is their midpoint: each median Empty lies between the
+    # two templates' own predictions
+    best = {e["landmark_id"]: np.array(e.matrix_world.translation) for e in new}
+    assert bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, templates="Templates",
+                                         combine='MEDIAN', **FAST) == {'FINISHED'}
+    med = {e["landmark_id"]: np.array(e.matrix_world.translation) for e in scan.children
+           if "spread" in e.keys() and e not in new}
+    assert set(med) == set(best)
+    spread = {e["landmark_id"]: e["spread"] for e in new}
+    for n in med:
+        # two predictions p, q: the median is (p + q) / 2 and spread = |p - q| / 2
+        assert np.linalg.norm(med[n] - best[n]) == pytest.approx(spread[n], abs=1e-5)

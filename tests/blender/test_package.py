@@ -4,7 +4,9 @@ The install runs in a fresh process whose import system refuses scipy from
 anywhere but the extension's own wheel folder, so the test fails if the zip's
 wheels are missing, broken or not picked up (a venv scipy would otherwise hide it).
 """
+import atexit
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -70,6 +72,7 @@ def test_zip_installs_into_clean_blender_and_runs(linux_zip, standard_dir):
     assert "blender_manifest.toml" in names and "__init__.py" in names
     assert not any("__pycache__" in n for n in names)
     user = tempfile.mkdtemp(prefix="footlm-clean-user-")
+    atexit.register(shutil.rmtree, user, True)
     env = dict(os.environ, BLENDER_USER_RESOURCES=user, PYTHONNOUSERSITE="1")
     env.pop("PYTHONPATH", None)
     src = os.path.join(standard_dir, "source")

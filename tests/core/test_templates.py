@@ -45,3 +45,29 @@ def test_template_errors():
         predict_with_templates([t, u], np.zeros((30, 3)))
     with pytest.raises(LandmarkError, match="unique"):
         predict_with_templates([t, t], np.zeros((30, 3)))
+
+
+def test_median_combination_is_the_per_landmark_median(template_2k, standard_dir):
+    """Three templates (the FIND foot and two perturbed copies): 'median' gives the per-landmark
+    median, with distances, seen-flags and measurements recomputed for those points."""
+    from footlandmarks.core.errors import InputError
+    V, F, lm = template_2k
+    rng = np.random.default_rng(3)
+    ts = [Template("find", V, lm, F)]
+    for i in range(2):
+        shift = rng.normal(scale=0.003, size=3)
+        ts.append(Template(f"t{i}", V, {n: np.asarray(p) + shift for n, p in lm.items()}, F))
+    m, truth = load_case(standard_dir, "case_022")
+    multi = predict_with_templates(ts, m.vertices, target_faces=m.faces, options=FAST)
+    med = multi.combined("median", m.vertices, m.faces)
+    for n in lm:
+        P = np.array([r.landmarks[n] for r in multi.results.values()])
+        np.testing.assert_allclose(med.landmarks[n], np.median(P, axis=0))
+    assert multi.combined("best", m.vertices, m.faces) is multi.best
+    assert set(med.landmark_distance) == set(lm) and max(med.landmark_distance.values()) < 0.01
+    assert all(med.landmark_in_scan.values())
+    assert med.measurements["foot_length"].value == pytest.approx(
+        multi.best.measurements["foot_length"].value, abs=0.005)
+    assert med.deformed_vertices is multi.best.deformed_vertices
+    with pytest.raises(InputError, match="combine"):
+        multi.combined("mean", m.vertices)
