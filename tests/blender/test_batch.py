@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -85,6 +86,19 @@ def test_batch_with_two_templates_keeps_the_better_fit(tmp_path, standard_dir):
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
     row = list(csv.DictReader(open(tmp_path / "o" / "summary.csv")))[0]
     assert row["template"] in ("template_2k", "template_5k") and float(row["heel_spread"]) >= 0
+    assert row["combine"] == "best"
+    # --combine median: with two templates the median is their midpoint, so it moves each
+    # landmark off the best fit's by exactly that landmark's spread
+    p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"), "--landmarks", lm,
+                "--template", os.path.join(src, "template_5k.ply"), "--landmarks", lm, "--combine",
+                "median", "--scans", str(scans), "--out", str(tmp_path / "om"), "--iterations", "3",
+                cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    med = list(csv.DictReader(open(tmp_path / "om" / "summary.csv")))[0]
+    assert med["combine"] == "median"
+    for n in ("heel", "big_toe_tip", "arch2"):
+        moved = np.linalg.norm([float(med[f"{n}_{a}"]) - float(row[f"{n}_{a}"]) for a in "xyz"])
+        assert moved == pytest.approx(float(row[f"{n}_spread"]), abs=1e-6)
     p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"), "--template",
                 os.path.join(src, "template_5k.ply"), "--landmarks", lm, "--scans", str(scans),
                 "--out", str(tmp_path / "o2"), cwd=tmp_path)
