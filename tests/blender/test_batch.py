@@ -103,3 +103,17 @@ def test_batch_with_two_templates_keeps_the_better_fit(tmp_path, standard_dir):
                 os.path.join(src, "template_5k.ply"), "--landmarks", lm, "--scans", str(scans),
                 "--out", str(tmp_path / "o2"), cwd=tmp_path)
     assert p.returncode == 2 and "one --landmarks" in p.stderr
+
+
+def test_demo_runs_on_the_shared_sample_data(tmp_path):
+    """The README's main job: two real scans and three footbench cases into one .blend."""
+    p = run_cli("demo", "--out", str(tmp_path / "demo"), "--iterations", "2", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    out = tmp_path / "demo"
+    assert (out / "demo.blend").is_file()
+    for name in ("dupontgu_left_foot", "dupontgu_right_foot", "case_000", "case_001", "case_002"):
+        lm = json.load(open(out / f"{name}.landmarks.json"))["landmarks"]
+        assert len(lm) == 12
+    assert "side left" in p.stdout and "side right" in p.stdout
+    mean = float(p.stdout.split("mean landmark error over 3 footbench cases:")[1].split()[0])
+    assert mean < 8.0
