@@ -114,3 +114,19 @@ def test_results_are_deterministic_for_a_seed(template_2k, standard_dir):
     a = predict_landmarks(V, lm, m.vertices, template_faces=F, seed=3, **FAST)
     b = predict_landmarks(V, lm, m.vertices, template_faces=F, seed=3, **FAST)
     assert np.array_equal(a.landmark_array, b.landmark_array)
+
+
+def test_progress_advances_through_the_stages(template_2k, standard_dir):
+    """What the Blender status bar shows: fractions from 0 to 1, never going back, named stages."""
+    V, F, lm = template_2k
+    m, _ = load_case(standard_dir, "case_023")
+    seen = []
+    predict_landmarks(V, lm, m.vertices, template_faces=F, progress=lambda f, s: seen.append((f, s)),
+                      **FAST)
+    fractions = [f for f, _ in seen]
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0
+    assert all(b >= a for a, b in zip(fractions, fractions[1:]))
+    stages = [s for _, s in seen]
+    for name in ("rigid alignment", "affine alignment", "deformation graph", "non-rigid fit", "done"):
+        assert name in stages
+    assert stages.count("non-rigid fit") >= 3                # it advances during the long part
