@@ -31,7 +31,9 @@ def weighted_similarity(Y: np.ndarray, X: np.ndarray, w: np.ndarray | None = Non
     if not reflect:
         C[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
     R = (U * C) @ Vt
-    s = float(np.sum(S * C) / np.sum(w * np.sum(Yc * Yc, axis=1))) if scale else 1.0
+    spread = float(np.sum(w * np.sum(Yc * Yc, axis=1)))
+    # a single (or coincident) source point fixes no scale: leave it at 1 rather than 0 / 0
+    s = float(np.sum(S * C)) / spread if (scale and spread > 0.0) else 1.0
     return Similarity(s, R, mu_x - s * (R @ mu_y))
 
 
@@ -84,7 +86,11 @@ def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: f
         R = (U * C) @ Vt
         trAR = float(np.sum(S * C))
         yPy = float(np.sum(P1 * np.sum(Yh * Yh, axis=1)))
-        s = trAR / yPy if scale else 1.0
+        s = 1.0
+        if scale:
+            # all posterior mass on (nearly) one template point, e.g. a one-sided scan's slab
+            # of coincident points, leaves the scale undetermined: keep the current one
+            s = trAR / yPy if yPy > 1e-12 * Np else T.s
         if scale_bounds is not None:
             # a partial scan lets CPD shrink the whole template into the part it sees
             s = float(np.clip(s, *scale_bounds))
