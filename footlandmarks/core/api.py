@@ -29,13 +29,12 @@ from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsampl
 from .graph import build_graph, deform
 from .measurements import foot_measurements
 from .options import Options
-from .partial import align_one_sided, flatness, looks_one_sided
+from .partial import ONE_SIDED_SCALE, align_one_sided, flatness, looks_one_sided
 from .registration import Stage, fit_graph
 from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd,
                     pca_starts, symmetric_fit_score)
 
 METHODS = ("graph", "icp", "cpd")
-ONE_SIDED_SCALE = (0.8, 1.3)          # a sole's length says less about the foot's size   # any reflection will do: the rigid stage finds the rotation
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 
 
@@ -124,8 +123,9 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
 
     t = time.perf_counter()
     report(0.0, "rigid alignment")
+    flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
     one_sided = method == "graph" and (opts.one_sided == "on" or (
-        opts.one_sided == "auto" and looks_one_sided(X, V)))
+        opts.one_sided == "auto" and looks_one_sided(*flat)))
     if one_sided:
         T, mirrored, margin, sigma2 = _one_sided_stage(Xn, Vn, opts, rng)
     else:
@@ -175,7 +175,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     if opts.snap_landmarks:
         LYd = _snap(LYd, target, Xw, FX)
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
-    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided)
+    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat)
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
@@ -213,7 +213,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     polish (0.005). Each alone got one or two of 120 full-foot cases wrong;
     together, none.
     """
-    sides = {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
+    sides = _sides(opts)
     fits = {}
     for mirrored in sides:
         Vs = Vn @ MIRROR.T if mirrored else Vn
@@ -243,9 +243,14 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     return T, mirrored, margin, sigma2
 
 
+def _sides(opts: Options) -> tuple:
+    """The mirrored? hypotheses to fit: one when the side is given, both for "auto"."""
+    return {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
+
+
 def _one_sided_stage(Xn, Vn, opts: Options, rng):
     """The rigid stage for a scan that saw one side only (core.partial)."""
-    sides = {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
+    sides = _sides(opts)
     fit = align_one_sided(Xn, Vn, rng, sides=sides, n_roll=opts.n_roll, w=opts.cpd_w,
                           scale_bounds=ONE_SIDED_SCALE)
     margin = fit.margin if len(sides) == 2 else float("nan")
@@ -316,7 +321,7 @@ def _icp_baseline(Xn, Vn, rng):
 
 def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     """Distances to the scan, which landmarks the scan saw, residual and coverage (working frame)."""
-    dist = _surface_distance(LYd, target, Xw, FX)
+    dist = surface_distance(LYd, target, Xw, FX)
     d_fit = target.tree.query(fit_pts)[0]
     d_rev = cKDTree(fit_pts).query(Xw)[0]
     # "near the scan": within a few times how far scan points are from the fit, and never
@@ -327,14 +332,14 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
             "near": near, "spacing": target.spacing}
 
 
-def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided) -> list[str]:
+def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat) -> list[str]:
     out = _unit_warnings(V, X)
-    flat_x, flat_t = flatness(X), flatness(V)
+    flat_x, flat_t = flat
     if one_sided:
         out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
                    f"length, template {100 * flat_t:.0f}%): registered as a one-sided scan (only the "
                    "sole?). Landmarks it did not see are extrapolated; expect 5-10 mm errors there")
-    elif flat_x < 0.5 * flat_t:
+    elif looks_one_sided(flat_x, flat_t):
         out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
                    f"length, template {100 * flat_t:.0f}%): it looks like a partial scan (only the sole?), "
                    "but one_sided is off; expect large errors")
@@ -371,7 +376,8 @@ def _unit_warnings(V, X) -> list[str]:
     return []
 
 
-def _surface_distance(P, target: TargetSurface, Xw, FX):
+def surface_distance(P, target: TargetSurface, Xw, FX):
+    """Distance of P to the scan Xw (mesh when FX is given, else its tangent planes nearby)."""
     if FX is not None:
         return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[1]
     d, j = target.tree.query(P)

@@ -25,8 +25,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import MIRROR, Similarity, even_subsample, pca_frame, subsample
-from .rigid import (_similarity_with_scale, cpd_rigid, pca_starts, symmetric_fit_score,
-                    weighted_similarity)
+from .rigid import bounded_similarity, clip_scale, cpd_rigid, pca_starts, symmetric_fit_score, symmetric_pairs
+
+ONE_SIDED_SCALE = (0.8, 1.3)   # rigid scale after length normalisation: a sole's length says
+                               # less about the foot's size than a whole scan's
+ONE_SIDED_FLATNESS = 0.5       # a scan this much flatter than the template saw one side only
 
 
 def flatness(P: np.ndarray) -> float:
@@ -39,9 +42,9 @@ def flatness(P: np.ndarray) -> float:
     return float(ext[2] / ext[0]) if ext[0] > 0 else 0.0
 
 
-def looks_one_sided(X: np.ndarray, V: np.ndarray) -> bool:
-    """True when the scan is much flatter than the template: it saw one side only."""
-    return flatness(X) < 0.5 * flatness(V)
+def looks_one_sided(flat_scan: float, flat_template: float) -> bool:
+    """True when the scan (flatness() values) is much flatter than the template: it saw one side only."""
+    return flat_scan < ONE_SIDED_FLATNESS * flat_template
 
 
 @dataclass
@@ -65,26 +68,20 @@ class Slab:
 
 
 def icp_to_slab(X, Y, T: Similarity, slab: Slab, sign: float, iters: int, trim: float = 0.9,
-                scale_bounds=(0.8, 1.3)):
+                scale_bounds=ONE_SIDED_SCALE):
     """Scaled symmetric ICP between X and the slab of T(Y); returns (T, trimmed symmetric distance)."""
     tree_x = cKDTree(X)
     for _ in range(iters):
         TY = T.apply(Y)
         m = slab.mask(TY, sign)
-        Ys, TYs = Y[m], TY[m]
-        d1, j = tree_x.query(TYs)
-        d2, i = cKDTree(TYs).query(X)
-        k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
-        src, dst = np.vstack([Ys[k1], Ys[i[k2]]]), np.vstack([X[j[k1]], X[k2]])
-        T = weighted_similarity(src, dst)
-        if not scale_bounds[0] <= T.s <= scale_bounds[1]:
-            T = _similarity_with_scale(src, dst, float(np.clip(T.s, *scale_bounds)))
+        src, dst, _ = symmetric_pairs(X, Y[m], TY[m], trim, tree_x)
+        T = bounded_similarity(src, dst, scale_bounds)
     TY = T.apply(Y)
     return T, symmetric_fit_score(TY[slab.mask(TY, sign)], X, trim)
 
 
 def cpd_to_slab(X, Y, T: Similarity, slab: Slab, sign: float, rounds: int = 4, w: float = 0.1,
-                scale_bounds=(0.8, 1.3)) -> Similarity:
+                scale_bounds=ONE_SIDED_SCALE) -> Similarity:
     """Rigid CPD of the template's slab onto X, the slab re-selected after each round."""
     sigma2 = None
     for _ in range(rounds):
@@ -105,7 +102,7 @@ class OneSidedFit:
 
 def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *, sides=(False, True),
                     n_roll: int = 4, w: float = 0.1, keep: int = 4,
-                    scale_bounds=(0.8, 1.3)) -> OneSidedFit:
+                    scale_bounds=ONE_SIDED_SCALE) -> OneSidedFit:
     """Best (pose, mirrored) of the template Vn onto a one-sided scan Xn, both normalised.
 
     The scale is left freer than for whole feet: a slab's length (toes may rise
@@ -119,7 +116,7 @@ def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *,
         Vs = Vn @ MIRROR.T if mirrored else Vn
         Yc, Yf = Vs[even_subsample(Vs, 600, rng)], Vs[even_subsample(Vs, 3000, rng)]
         for S in pca_starts(Vs, Xn, n_roll=n_roll):
-            S = Similarity(float(np.clip(S.s, *scale_bounds)), S.R, S.t)
+            S = clip_scale(S, scale_bounds)
             for sign in (1.0, -1.0):
                 T = cpd_to_slab(Xc, Yc, S, slab, sign, w=w, scale_bounds=scale_bounds)
                 T, sc = icp_to_slab(Xf, Yf, T, slab, sign, iters=8, scale_bounds=scale_bounds)

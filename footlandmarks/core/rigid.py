@@ -171,9 +171,7 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
     starts = pca_starts(Y, X, n_roll=n_roll) + list(extra_starts or [])
     coarse = []
     for S in starts:
-        if scale_bounds is not None:
-            S = Similarity(float(np.clip(S.s, *scale_bounds)), S.R, S.t)
-        r = cpd_rigid(Xc, Yc, init=S, w=w, max_iter=coarse_iter, tol=1e-5, scale=scale,
+        r = cpd_rigid(Xc, Yc, init=clip_scale(S, scale_bounds), w=w, max_iter=coarse_iter, tol=1e-5, scale=scale,
                       scale_bounds=scale_bounds)
         coarse.append((_selection_score(select, r, Yc, Xc), r))
     coarse.sort(key=lambda p: p[0])
@@ -217,20 +215,33 @@ def icp_scaled(X: np.ndarray, Y: np.ndarray, init: Similarity, max_iter: int = 5
             keep = d <= np.quantile(d, trim)
         err = float(np.mean(d[keep]))
         # solve for the update in the original frame: Y -> X[j]
-        T = weighted_similarity(Y[keep], X[j[keep]])
-        if scale_bounds is not None and not scale_bounds[0] <= T.s <= scale_bounds[1]:
-            T = _similarity_with_scale(Y[keep], X[j[keep]], float(np.clip(T.s, *scale_bounds)))
+        T = bounded_similarity(Y[keep], X[j[keep]], scale_bounds)
         if abs(prev - err) < tol * max(err, 1e-12):
             break
         prev = err
     return T, err, it
 
 
-def _similarity_with_scale(Y, X, s):
-    """Best rotation and translation for a fixed scale s."""
+def bounded_similarity(Y, X, scale_bounds: tuple | None) -> Similarity:
+    """weighted_similarity(Y, X), with the scale held within scale_bounds (None = free).
+
+    Outside the bounds the scale is fixed at the nearer bound and the rotation
+    and translation are solved again for it.
+    """
+    T = weighted_similarity(Y, X)
+    if scale_bounds is None or scale_bounds[0] <= T.s <= scale_bounds[1]:
+        return T
+    s = float(np.clip(T.s, *scale_bounds))
     R = weighted_similarity(Y, X, scale=False).R
     mu_y, mu_x = Y.mean(axis=0), X.mean(axis=0)
     return Similarity(s, R, mu_x - s * (R @ mu_y))
+
+
+def clip_scale(S: Similarity, scale_bounds: tuple | None) -> Similarity:
+    """S with its scale clipped to scale_bounds (a start inside the allowed range)."""
+    if scale_bounds is None:
+        return S
+    return Similarity(float(np.clip(S.s, *scale_bounds)), S.R, S.t)
 
 
 @dataclass
@@ -306,18 +317,29 @@ def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: i
     A = init
     prev = np.inf
     for _ in range(max_iter):
-        TY = A.apply(Y)
-        d1, j = tree_x.query(TY)
-        d2, i = cKDTree(TY).query(X)
-        k1 = d1 <= np.quantile(d1, trim)
-        k2 = d2 <= np.quantile(d2, trim)
-        src = np.vstack([Y[k1], Y[i[k2]]])
-        dst = np.vstack([X[j[k1]], X[k2]])
+        src, dst, err = symmetric_pairs(X, Y, A.apply(Y), trim, tree_x)
         H = np.hstack([src, np.ones((len(src), 1))])
         sol, *_ = np.linalg.lstsq(H, dst, rcond=None)
         A = Affine(sol[:3].T, sol[3])
-        err = float(np.mean(d1[k1]) + np.mean(d2[k2]))
         if abs(prev - err) < tol:
             break
         prev = err
     return A
+
+
+def symmetric_pairs(X: np.ndarray, Y: np.ndarray, TY: np.ndarray, trim: float,
+                    tree_x: cKDTree | None = None):
+    """Closest-point pairs both ways between X and the moved points TY (= map(Y)).
+
+    Every moved y is paired with its closest x and every x with its closest
+    moved y; the worst 1 - trim of each direction are left out. Returns
+    (source points in Y's frame, their partners in X, mean kept distance of the
+    two directions summed), ready for a least-squares map Y -> X.
+    """
+    tree_x = tree_x or cKDTree(X)
+    d1, j = tree_x.query(TY)
+    d2, i = cKDTree(TY).query(X)
+    k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
+    src = np.vstack([Y[k1], Y[i[k2]]])
+    dst = np.vstack([X[j[k1]], X[k2]])
+    return src, dst, float(np.mean(d1[k1]) + np.mean(d2[k2]))

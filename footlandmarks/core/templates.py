@@ -18,9 +18,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .api import Result, predict_landmarks
+from .api import Result, predict_landmarks, surface_distance
+from .correspondences import TargetSurface
 from .errors import FootLandmarksError, InputError, LandmarkError
-from .geometry import closest_points_on_mesh
 from .measurements import foot_measurements
 from .options import Options
 
@@ -69,16 +69,15 @@ class MultiResult:
         names = list(self.spread)
         P = np.array([self.consensus[n] for n in names])
         X = np.asarray(target_points, float)
-        if target_faces is not None and len(target_faces):
-            dist = closest_points_on_mesh(X, np.asarray(target_faces), P)[1]
-        else:
-            dist = cKDTree(X).query(P)[0]
+        FX = np.asarray(target_faces) if target_faces is not None and len(target_faces) else None
+        # the same distance every Result reports (mesh, or tangent planes of a point cloud)
+        dist = surface_distance(P, TargetSurface.build(X, FX), X, FX)
         near = best.in_scan_distance
         lm = dict(zip(names, P))
         return replace(best, names=names, landmark_array=P,
                        landmark_distance={n: float(d) for n, d in zip(names, dist)},
                        landmark_in_scan={n: bool(d <= near) for n, d in zip(names, dist)},
-                       measurements=foot_measurements(lm, X, target_faces) if best.measurements else {})
+                       measurements=foot_measurements(lm, X, FX) if best.measurements else {})
 
 
 def fit_quality(result: Result, target_points: np.ndarray) -> float:
