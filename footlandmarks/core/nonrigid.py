@@ -56,47 +56,48 @@ def batched_rotation(A: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Batch:
-    """Precomputed terms of one colour, flat: data pairs, then predictor and predicted pairs."""
+    """One colour's nodes and every pair that involves them, for the moment-form update.
+
+    Data pairs (node j, fitted point i, blend weight w_ij > 0): each point occurs at most
+    once per batch (colouring). Smoothness pairs: j predicts neighbour k (``s*``) and j is
+    predicted by k (``p*``). ``agg`` sums the rows [data | predictor | predicted] into
+    their owner nodes, with w_ij on the data rows and 1 on the others.
+    """
 
     J: np.ndarray        # node ids of the batch
     dl: np.ndarray       # data pairs: owner (index into J)
-    vi: np.ndarray       #   vertex index
+    vi: np.ndarray       #   fitted point index (unique within the batch)
     wv: np.ndarray       #   blend weight w_ij
     yd: np.ndarray       #   v_i - n_j
-    sk: np.ndarray       # j predicts k: neighbour id (owner order follows sl)
-    sl: np.ndarray       #   owner
+    sk: np.ndarray       # predictor pairs: neighbour id
     se: np.ndarray       #   n_k - n_j
-    pk: np.ndarray       # j predicted by k: predictor id
-    pl: np.ndarray       #   owner
+    pk: np.ndarray       # predicted pairs: predictor id
     pe: np.ndarray       #   n_j - n_k
-    agg: sp.csr_matrix   # (len(J), pairs) sums every pair into its owner
-
-    def __post_init__(self):
-        # the parts that never change, gathered once
-        self.jd = self.J[self.dl]                                  # node of each data pair
-        self.y = np.vstack([self.yd, self.se, np.zeros_like(self.pe)])
-        self.wt = np.ones(len(self.y))
-        self.nd = len(self.yd)
-
-    def select(self, l: int) -> "_Batch":
-        """The sub-batch of the batch's l-th node alone."""
-        md, ms, mp = self.dl == l, self.sl == l, self.pl == l
-        n = int(md.sum() + ms.sum() + mp.sum())
-        z = np.zeros
-        return _Batch(self.J[l:l + 1], z(int(md.sum()), np.int64), self.vi[md], self.wv[md],
-                      self.yd[md], self.sk[ms], z(int(ms.sum()), np.int64), self.se[ms],
-                      self.pk[mp], z(int(mp.sum()), np.int64), self.pe[mp],
-                      sp.csr_matrix(np.ones((1, n))))
+    agg: sp.csr_matrix   # (len(J), pairs)
+    s_sum: np.ndarray    # per node: sum of the predictor y (= n_k - n_j), (len(J), 3)
+    s_outer: np.ndarray  #   and of y y^T, (len(J), 3, 3)
+    c_sum: np.ndarray    #   sum of the predicted pairs' constant part -(n_j - n_k), (len(J), 3)
+    count: np.ndarray    #   number of smoothness pairs (weight 1 each), (len(J),)
 
 
 class NodewiseSolver:
-    """Energy and solvers for one graph and one set of fitted template points."""
+    """Energy and solvers for one graph and one set of fitted template points.
+
+    Why the "moment form": node j's closed-form update needs only weighted sums over
+    its pairs (sum w, sum w y, sum w x, sum w x y^T). For the data pairs the parts that
+    depend on the current R_j, T_j and on rho (but not on the other nodes) are sums over
+    fixed y = v_i - n_j and are taken once per sweep for all nodes with a sparse product;
+    a batch then gathers only the residuals c_i - v'_i of its own points. The result is
+    the same exact block minimiser as forming every pair's target (``sweep_sequential``
+    does that, node by node, as the reference), at a third of the arithmetic.
+    """
 
     def __init__(self, graph: DeformationGraph, V: np.ndarray, blend: Blend):
         self.g = graph
         self.V = np.asarray(V, float)
         self.blend = blend
         K = graph.n_nodes
+        n, k = blend.idx.shape
         self.ej, self.ek = graph.edges()
         self.e = graph.nodes[self.ek] - graph.nodes[self.ej]              # n_k - n_j per edge
         E = len(self.ej)
@@ -104,25 +105,27 @@ class NodewiseSolver:
                                 (np.r_[np.arange(E), np.arange(E)], np.r_[self.ej, self.ek])),
                                shape=(E, K))                               # (T_j - T_k) per edge
         self.L = (self.D.T @ self.D).tocsr()
+        rows = np.repeat(np.arange(n), k)
+        # W[i, j] = w_ij: v'_i = sum_j w_ij (R_j v_i + tau_j), tau_j = T_j + n_j - R_j n_j
+        self.W = sp.csr_matrix((blend.w.ravel(), (rows, blend.idx.ravel())), shape=(n, K))
+        self.W.eliminate_zeros()
+        self.Wt = self.W.T.tocsr()
+        self.W2t = self.Wt.multiply(self.Wt).tocsr()                       # w_ij^2, nodes x points
+        self.vv = (self.V[:, :, None] * self.V[:, None, :]).reshape(n, 9)
         self._pair_index = None
         self._build_batches()
 
     # ------------------------------------------------------------------ structure
     def _build_batches(self):
         K = self.g.n_nodes
-        n, k = self.blend.idx.shape
-        B = sp.csr_matrix((np.ones(n * k), (np.repeat(np.arange(n), k), self.blend.idx.ravel())),
-                          shape=(n, K))
+        B = (self.W > 0).astype(float)
         S = sp.csr_matrix((np.ones(len(self.ej)), (self.ej, self.ek)), shape=(K, K))
         adj = ((B.T @ B) + S + S.T).tocsr()
         adj.setdiag(0)
         adj.eliminate_zeros()
         self.colour = greedy_colouring(adj)
-        live = self.blend.w.ravel() > 0           # a point on a node has zero weight elsewhere
-        f_node = self.blend.idx.ravel()[live]
-        f_vert = np.repeat(np.arange(n), k)[live]
-        f_w = self.blend.w.ravel()[live]
-        nodes = self.g.nodes
+        Wc = self.Wt.tocoo()                    # live (node, point, weight) triples
+        f_node, f_vert, f_w = Wc.row, Wc.col, Wc.data
         self.batches = []
         for c in range(int(self.colour.max()) + 1):
             J = np.flatnonzero(self.colour == c)
@@ -130,22 +133,33 @@ class NodewiseSolver:
             local[J] = np.arange(len(J))
             m = local[f_node] >= 0
             dl, vi, wv = local[f_node[m]], f_vert[m], f_w[m]
-            yd = self.V[vi] - nodes[J][dl]
             m = local[self.ej] >= 0                    # j predicts its neighbours
             sl, sk, se = local[self.ej[m]], self.ek[m], self.e[m]
             m = local[self.ek] >= 0                    # j is predicted by a neighbour
             pl, pk, pe = local[self.ek[m]], self.ej[m], self.e[m]
             owner = np.r_[dl, sl, pl]
-            agg = sp.csr_matrix((np.ones(len(owner)), (owner, np.arange(len(owner)))),
-                                shape=(len(J), len(owner)))
-            self.batches.append(_Batch(J, dl, vi, wv, yd, sk, sl, se, pk, pl, pe, agg))
+            vals = np.r_[wv, np.ones(len(sl) + len(pl))]
+            agg = sp.csr_matrix((vals, (owner, np.arange(len(owner)))), shape=(len(J), len(owner)))
+            nJ = len(J)
+            s_sum = np.zeros((nJ, 3))
+            np.add.at(s_sum, sl, se)
+            s_outer = np.zeros((nJ, 3, 3))
+            np.add.at(s_outer, sl, se[:, :, None] * se[:, None, :])
+            c_sum = np.zeros((nJ, 3))
+            np.add.at(c_sum, pl, -pe)
+            count = np.bincount(np.r_[sl, pl], minlength=nJ).astype(float)
+            self.batches.append(_Batch(J, dl, vi, wv, self.V[vi] - self.g.nodes[J][dl], sk, se, pk, pe, agg, s_sum, s_outer,
+                                       c_sum, count))
 
     # ------------------------------------------------------------------ energy
-    def deformed(self, R: np.ndarray, T: np.ndarray) -> np.ndarray:
-        nodes, idx = self.g.nodes, self.blend.idx
-        local = self.V[:, None, :] - nodes[idx]
-        moved = np.einsum("nkab,nkb->nka", R[idx], local) + nodes[idx] + T[idx]
-        return np.einsum("nk,nka->na", self.blend.w, moved)
+    def blended_rotations(self, R: np.ndarray) -> np.ndarray:
+        """sum_j w_ij R_j for every fitted point, (n, 3, 3): moves points and normals."""
+        return (self.W @ R.reshape(-1, 9)).reshape(-1, 3, 3)
+
+    def deformed(self, R: np.ndarray, T: np.ndarray, RW: np.ndarray | None = None) -> np.ndarray:
+        RW = self.blended_rotations(R) if RW is None else RW
+        tau = T + self.g.nodes - np.einsum("kab,kb->ka", R, self.g.nodes)
+        return np.einsum("nab,nb->na", RW, self.V) + self.W @ tau
 
     def smooth_energy(self, R: np.ndarray, T: np.ndarray) -> float:
         r = np.einsum("eab,eb->ea", R[self.ej], self.e) - self.e + T[self.ej] - T[self.ek]
@@ -159,67 +173,113 @@ class NodewiseSolver:
         return es + alpha * ea, es, ea
 
     # ------------------------------------------------------------------ node-wise closed form
-    def _solve_batch(self, b: _Batch, R, T, Vd, c, rho, alpha):
+    def data_moments(self, rho, alpha):
+        """Per node, over its data pairs with weights alpha rho_i w_ij^2 and y = v_i - n_j:
+        (sum of weights, sum of weight y, sum of weight y y^T). Fixed during a sweep."""
+        nodes = self.g.nodes
+        m = self.W2t @ np.hstack([rho[:, None], rho[:, None] * self.V, rho[:, None] * self.vv])
+        m *= alpha
+        a0, pv, pvv = m[:, 0], m[:, 1:4], m[:, 4:13].reshape(-1, 3, 3)
+        a1 = pv - a0[:, None] * nodes
+        a2 = (pvv - pv[:, :, None] * nodes[:, None, :] - nodes[:, :, None] * pv[:, None, :]
+              + a0[:, None, None] * nodes[:, :, None] * nodes[:, None, :])
+        return a0, a1, a2
+
+    def _solve_batch(self, b: _Batch, R, T, Vd, c, rho, alpha, moments):
         """Exact minimiser of E over (R_j, T_j) for every node j of one batch.
 
-        Node j's terms, as weighted pairs (y -> x) of min sum w |R y + T - x|^2:
-          data:      alpha rho_i w_ij^2 | R_j (v_i - n_j) + T_j - x_i |^2,
-                     x_i = (c_i - v'_i) / w_ij + R_j (v_i - n_j) + T_j  (v'_i with j's current part);
-          predictor: | R_j (n_k - n_j) + T_j - (n_k - n_j + T_k) |^2;
-          predicted: | T_j - (R_k (n_j - n_k) - (n_j - n_k) + T_k) |^2   (y = 0).
+        Node j's terms, as weighted pairs (y -> x) of min sum wt |R y + T - x|^2:
+          data:      wt = alpha rho_i w_ij^2, y = v_i - n_j,
+                     x = (c_i - v'_i) / w_ij + R_j y + T_j   (v'_i with j's current part);
+          predictor: wt = 1, y = n_k - n_j, x = n_k - n_j + T_k;
+          predicted: wt = 1, y = 0, x = R_k (n_j - n_k) - (n_j - n_k) + T_k.
+        With q_i = alpha rho_i (c_i - v'_i) the data sums are
+          sum wt x     = sum_i w_ij q_i + R_j a1 + T_j a0,
+          sum wt x y^T = sum_i w_ij q_i (v_i - n_j)^T + R_j a2 + T_j a1^T,
+        (a0, a1, a2 from ``data_moments``), so a batch touches each of its pairs once.
         """
         J = b.J
-        cur = (R[b.jd] @ b.yd[:, :, None])[:, :, 0] + T[b.jd]
-        xd = (c[b.vi] - Vd[b.vi]) / b.wv[:, None] + cur
-        xs = b.se + T[b.sk]
-        xp = (R[b.pk] @ b.pe[:, :, None])[:, :, 0] - b.pe + T[b.pk]
-        x = np.vstack([xd, xs, xp])
-        wt = b.wt
-        wt[:b.nd] = alpha * rho[b.vi] * b.wv * b.wv
-        y = b.y
-        wx = wt[:, None] * x
-        cols = np.empty((len(y), 16))
-        cols[:, 0] = wt
-        np.multiply(wt[:, None], y, out=cols[:, 1:4])
-        cols[:, 4:7] = wx
-        np.multiply(wx[:, :, None], y[:, None, :], out=cols[:, 7:16].reshape(-1, 3, 3))
+        a0, a1, a2 = (m[J] for m in moments)
+        RJ, TJ, nJ = R[J], T[J], self.g.nodes[J]
+        vi = b.vi
+        q = (alpha * rho[vi])[:, None] * (c[vi] - Vd[vi])
+        nd, ns = len(vi), len(b.sk)
+        cols = np.empty((nd + ns + len(b.pk), 12))
+        cols[:nd, :3] = q
+        np.multiply(q[:, :, None], b.yd[:, None, :], out=cols[:nd, 3:].reshape(nd, 3, 3))
+        Tk = T[b.sk]
+        cols[nd:nd + ns, :3] = Tk
+        np.multiply(Tk[:, :, None], b.se[:, None, :], out=cols[nd:nd + ns, 3:].reshape(ns, 3, 3))
+        cols[nd + ns:, :3] = T[b.pk] + np.einsum("pab,pb->pa", R[b.pk], b.pe)
+        cols[nd + ns:, 3:] = 0.0
         s = b.agg @ cols
-        Wsum = s[:, 0:1]
-        mu_y = s[:, 1:4] / Wsum
-        mu_x = s[:, 4:7] / Wsum
-        A = s[:, 7:16].reshape(-1, 3, 3) - Wsum[:, :, None] * mu_x[:, :, None] * mu_y[:, None, :]
+        Sxy = s[:, 3:].reshape(-1, 3, 3)
+        Wsum = a0 + b.count
+        Sy = a1 + b.s_sum
+        Sx = s[:, :3] + np.einsum("jab,jb->ja", RJ, a1) + TJ * a0[:, None] + b.s_sum + b.c_sum
+        Sxy = Sxy + RJ @ a2 + TJ[:, :, None] * a1[:, None, :] + b.s_outer
+
+        mu_y = Sy / Wsum[:, None]
+        mu_x = Sx / Wsum[:, None]
+        A = Sxy - Wsum[:, None, None] * mu_x[:, :, None] * mu_y[:, None, :]
         Rn = batched_rotation(A)
-        Tn = mu_x - (Rn @ mu_y[:, :, None])[:, :, 0]
-        new = (Rn[b.dl] @ b.yd[:, :, None])[:, :, 0] + Tn[b.dl]
-        Vd[b.vi] += b.wv[:, None] * (new - cur)
+        Tn = mu_x - np.einsum("jab,jb->ja", Rn, mu_y)
+        # v'_i moves by w_ij (dR_j v_i + dtau_j), dtau_j = dT_j - dR_j n_j
+        dR = Rn - RJ
+        dtau = (Tn - TJ) - np.einsum("jab,jb->ja", dR, nJ)
+        Vd[vi] += b.wv[:, None] * (np.einsum("pab,pb->pa", dR[b.dl], self.V[vi]) + dtau[b.dl])
         R[J] = Rn
         T[J] = Tn
 
     def sweep(self, R, T, Vd, c, rho, alpha):
         """One Gauss-Seidel sweep over all nodes, batch by batch. Updates R, T, Vd in place."""
+        moments = self.data_moments(rho, alpha)
         for b in self.batches:
-            self._solve_batch(b, R, T, Vd, c, rho, alpha)
+            self._solve_batch(b, R, T, Vd, c, rho, alpha, moments)
+
+    def solve_node(self, j: int, R, T, Vd, c, rho, alpha):
+        """The exact update of node j alone, from its pairs' targets as the method states it
+        (the paper's loop body; the reference the batched sweep is tested against)."""
+        nodes = self.g.nodes
+        col = self.Wt.getrow(j)
+        vi, w = col.indices, col.data
+        yd = self.V[vi] - nodes[j]
+        xd = (c[vi] - Vd[vi]) / w[:, None] + yd @ R[j].T + T[j]
+        nb, pr = self.ek[self.ej == j], self.ej[self.ek == j]
+        ys = nodes[nb] - nodes[j]
+        xs = ys + T[nb]
+        yp = np.zeros((len(pr), 3))
+        ep = nodes[j] - nodes[pr]
+        xp = np.einsum("pab,pb->pa", R[pr], ep) - ep + T[pr]
+        y, x = np.vstack([yd, ys, yp]), np.vstack([xd, xs, xp])
+        wt = np.r_[alpha * rho[vi] * w * w, np.ones(len(nb) + len(pr))]
+        mu_y, mu_x = wt @ y / wt.sum(), wt @ x / wt.sum()
+        A = ((x - mu_x) * wt[:, None]).T @ (y - mu_y)
+        Rn = batched_rotation(A[None])[0]
+        Tn = mu_x - Rn @ mu_y
+        Vd[vi] += w[:, None] * ((yd @ Rn.T + Tn) - (yd @ R[j].T + T[j]))
+        R[j], T[j] = Rn, Tn
 
     def sweep_sequential(self, R, T, Vd, c, rho, alpha):
-        """The same sweep one node at a time (the paper's loop; reference for tests, slow)."""
+        """The same sweep one node at a time in colour order (the paper's loop; slow)."""
         for b in self.batches:
-            for l in range(len(b.J)):
-                self._solve_batch(b.select(l), R, T, Vd, c, rho, alpha)
+            for j in b.J:
+                self.solve_node(int(j), R, T, Vd, c, rho, alpha)
 
     # ------------------------------------------------------------------ global translations
-    def solve_translations(self, R, T, c, rho, alpha, ridge: float = 1e-10):
+    def solve_translations(self, R, T, c, rho, alpha, ridge: float = 1e-10, RW=None):
         """All T at once given R: (L + alpha W^T rho W) T = D^T b + alpha W^T rho (c - base).
 
         Updates T in place and returns the new deformed points. The exact
-        minimiser over T, so E never rises.
+        minimiser over T, so E never rises. RW: ``blended_rotations(R)`` if at hand.
         """
-        nodes, idx, w = self.g.nodes, self.blend.idx, self.blend.w
-        local = self.V[:, None, :] - nodes[idx]
-        base = np.einsum("nk,nka->na", w, np.einsum("nkab,nkb->nka", R[idx], local) + nodes[idx])
+        nodes, K = self.g.nodes, self.g.n_nodes
+        RW = self.blended_rotations(R) if RW is None else RW
+        base = np.einsum("nab,nb->na", RW, self.V) + self.W @ (nodes - np.einsum("kab,kb->ka", R, nodes))
         b = self.e - np.einsum("eab,eb->ea", R[self.ej], self.e)
-        K = self.g.n_nodes
         if self._pair_index is None:
             # each point adds rho_i w_ij w_il at (j, l): fixed positions, only the values change
+            idx, w = self.blend.idx, self.blend.w
             self._pair_index = (idx[:, :, None] * K + idx[:, None, :]).ravel()
             self._pair_w = (w[:, :, None] * w[:, None, :]).reshape(len(w), -1)
             self._L_dense = self.L.toarray()
@@ -227,12 +287,7 @@ class NodewiseSolver:
                           minlength=K * K).reshape(K, K)
         M = self._L_dense + alpha * WtW
         M[np.diag_indices_from(M)] += ridge * max(1.0, float(np.trace(M)) / K)
-        rw = rho[:, None] * w                                               # (n, k)
-        rhs = self.D.T @ b
-        resid = c - base
-        for a in range(3):
-            rhs[:, a] += alpha * np.bincount(idx.ravel(), weights=(rw * resid[:, a:a + 1]).ravel(),
-                                             minlength=K)
+        rhs = self.D.T @ b + alpha * (self.Wt @ (rho[:, None] * (c - base)))
         T[:] = sla.cho_solve(sla.cho_factor(M, lower=False, check_finite=False), rhs,
                              check_finite=False)
-        return base + np.einsum("nk,nka->na", w, T[idx])
+        return base + self.W @ T

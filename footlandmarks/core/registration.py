@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .correspondences import Matching, TargetSurface, correspondences
-from .graph import Blend, DeformationGraph
+from .graph import DeformationGraph
 from .nonrigid import NodewiseSolver
 
 
@@ -37,9 +37,10 @@ class FitTrace:
     nu: float | None = None                           # last robust kernel scale
 
 
-def blended_normals(N: np.ndarray, blend: Blend, R: np.ndarray) -> np.ndarray:
-    """Normals carried by the graph: sum_j w_j R_j n, renormalised."""
-    Nd = np.einsum("nk,nkab,nb->na", blend.w, R[blend.idx], N)
+def blended_normals(N: np.ndarray, RW: np.ndarray) -> np.ndarray:
+    """Normals carried by the graph: (sum_j w_j R_j) n, renormalised (RW from
+    ``NodewiseSolver.blended_rotations``)."""
+    Nd = np.einsum("nab,nb->na", RW, N)
     L = np.linalg.norm(Nd, axis=1, keepdims=True)
     return np.divide(Nd, L, out=np.zeros_like(Nd), where=L > 0)
 
@@ -64,12 +65,13 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
     for stage in stages:
         n_it = 0
         for _ in range(stage.iterations):
-            Nd = blended_normals(N, blend, R) if N is not None else None
+            RW = solver.blended_rotations(R)
+            Nd = blended_normals(N, RW) if N is not None else None
             tree_d = cKDTree(Vd) if (stage.matching.reverse > 0 or stage.matching.robust) else None
             c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d)
             before = Vd.copy()
             if stage.translation_solves:
-                Vd = solver.solve_translations(R, T, c, rho, stage.alpha)
+                Vd = solver.solve_translations(R, T, c, rho, stage.alpha, RW=RW)
             for _ in range(stage.sweeps):
                 solver.sweep(R, T, Vd, c, rho, stage.alpha)
             trace.residual.append(float(np.mean(d)))

@@ -79,8 +79,9 @@ def test_each_batch_update_never_raises_the_energy(setup):
     alpha = 2000.0
     e = sol.energy(R, T, c, rho, alpha, Vd)[0]
     for _ in range(2):
+        moments = sol.data_moments(rho, alpha)
         for b in sol.batches:
-            sol._solve_batch(b, R, T, Vd, c, rho, alpha)
+            sol._solve_batch(b, R, T, Vd, c, rho, alpha, moments)
             e_new = sol.energy(R, T, c, rho, alpha)[0]
             assert e_new <= e * (1 + 1e-10)
             e = e_new
@@ -91,9 +92,8 @@ def test_single_node_update_is_the_exact_minimiser(setup):
     """Perturbing the updated node's (R_j, T_j) can only raise E."""
     sol, R, T, Vd, c, rho = _problem(setup)
     alpha = 2000.0
-    b = sol.batches[0].select(0)
-    sol._solve_batch(b, R, T, Vd, c, rho, alpha)
-    j = int(b.J[0])
+    j = int(sol.batches[0].J[0])
+    sol.solve_node(j, R, T, Vd, c, rho, alpha)
     e0 = sol.energy(R, T, c, rho, alpha)[0]
     rng = np.random.default_rng(3)
     for _ in range(10):
@@ -104,11 +104,18 @@ def test_single_node_update_is_the_exact_minimiser(setup):
 
 
 def test_coloured_sweep_equals_sequential_node_by_node(setup):
+    """The batched moment-form sweep equals the paper's node loop, from any state."""
     sol, R, T, Vd, c, rho = _problem(setup)
+    rng = np.random.default_rng(7)
+    R = np.array([rotation_about(rng.normal(size=3), 0.2) for _ in range(len(R))])
+    T = rng.normal(scale=0.01, size=T.shape)
+    rho = rng.random(len(rho))
+    Vd = sol.deformed(R, T)
     R1, T1, V1 = R.copy(), T.copy(), Vd.copy()
     sol.sweep(R1, T1, V1, c, rho, 2000.0)
     sol.sweep_sequential(R, T, Vd, c, rho, 2000.0)
-    assert np.allclose(R1, R, atol=1e-12) and np.allclose(T1, T, atol=1e-12)
+    assert np.allclose(R1, R, atol=1e-10) and np.allclose(T1, T, atol=1e-12)
+    assert np.allclose(V1, Vd, atol=1e-12) and np.allclose(V1, sol.deformed(R1, T1), atol=1e-12)
 
 
 def test_no_two_nodes_in_a_batch_interact(setup):
@@ -117,7 +124,8 @@ def test_no_two_nodes_in_a_batch_interact(setup):
     for b in sol.batches:
         inb = np.zeros(sol.g.n_nodes, bool)
         inb[b.J] = True
-        assert (inb[sol.blend.idx].sum(axis=1) <= 1).all()          # no shared vertex
+        live = sol.blend.w > 0                          # a point on a node has weight 0 elsewhere
+        assert ((inb[sol.blend.idx] & live).sum(axis=1) <= 1).all()  # no shared vertex
         assert not (inb[sol.ej] & inb[sol.ek]).any()                # no smoothness edge
 
 
