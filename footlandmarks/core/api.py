@@ -225,8 +225,8 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
                               scale_bounds=opts.scale_bounds)
         # CPD on subsets with an outlier weight leaves a small bias (scale a little low); a
         # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
-        Vp = Vs[even_subsample(Vs, 2500, rng)]
-        T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=20, trim=0.9, tol=1e-5,
+        Vp = Vs[even_subsample(Vs, 1500, rng)]
+        T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=10, trim=0.9, tol=1e-5,
                              scale_bounds=opts.scale_bounds)
         votes = [rig.cpd.objective / 0.3]
         if len(sides) == 2:

@@ -48,10 +48,12 @@ def greedy_colouring(adjacency: sp.csr_matrix) -> np.ndarray:
 def batched_rotation(A: np.ndarray) -> np.ndarray:
     """argmax_R tr(R^T A) over SO(3) for each 3x3 in A (SVD with the det correction)."""
     U, _, Vt = np.linalg.svd(A)
-    d = np.sign(np.linalg.det(U @ Vt))
-    d[d == 0] = 1.0
-    U[:, :, 2] *= d[:, None]
-    return U @ Vt
+    R = U @ Vt
+    neg = np.linalg.det(R) < 0          # rare: only those pay for the correction
+    if neg.any():
+        U[neg, :, 2] *= -1.0
+        R[neg] = U[neg] @ Vt[neg]
+    return R
 
 
 @dataclass
@@ -78,6 +80,14 @@ class _Batch:
     s_outer: np.ndarray  #   and of y y^T, (len(J), 3, 3)
     c_sum: np.ndarray    #   sum of the predicted pairs' constant part -(n_j - n_k), (len(J), 3)
     count: np.ndarray    #   number of smoothness pairs (weight 1 each), (len(J),)
+
+    def __post_init__(self):
+        # fixed per batch, so gathered once: node positions, w_ij [v_i, 1] for the update of
+        # v'_i, flat indices of the points' coordinates, and the pair buffer (predicted
+        # pairs have y = 0: their x y^T columns stay zero)
+        self.nodes = None
+        self.vi3 = (3 * self.vi[:, None] + np.arange(3)).ravel()
+        self.cols = np.zeros((len(self.vi) + len(self.sk) + len(self.pk), 12))
 
 
 class NodewiseSolver:
@@ -148,8 +158,11 @@ class NodewiseSolver:
             c_sum = np.zeros((nJ, 3))
             np.add.at(c_sum, pl, -pe)
             count = np.bincount(np.r_[sl, pl], minlength=nJ).astype(float)
-            self.batches.append(_Batch(J, dl, vi, wv, self.V[vi] - self.g.nodes[J][dl], sk, se, pk, pe, agg, s_sum, s_outer,
-                                       c_sum, count))
+            b = _Batch(J, dl, vi, wv, self.V[vi] - self.g.nodes[J][dl], sk, se, pk, pe, agg, s_sum,
+                       s_outer, c_sum, count)
+            b.nodes = self.g.nodes[J]
+            b.wv1 = wv[:, None] * np.hstack([self.V[vi], np.ones((len(vi), 1))])
+            self.batches.append(b)
 
     # ------------------------------------------------------------------ energy
     def blended_rotations(self, R: np.ndarray) -> np.ndarray:
@@ -175,7 +188,8 @@ class NodewiseSolver:
     # ------------------------------------------------------------------ node-wise closed form
     def data_moments(self, rho, alpha):
         """Per node, over its data pairs with weights alpha rho_i w_ij^2 and y = v_i - n_j:
-        (sum of weights, sum of weight y, sum of weight y y^T). Fixed during a sweep."""
+        (sum of weights, sum of weight y, sum of weight y y^T), and alpha rho per point.
+        Fixed during a sweep."""
         nodes = self.g.nodes
         m = self.W2t @ np.hstack([rho[:, None], rho[:, None] * self.V, rho[:, None] * self.vv])
         m *= alpha
@@ -183,7 +197,7 @@ class NodewiseSolver:
         a1 = pv - a0[:, None] * nodes
         a2 = (pvv - pv[:, :, None] * nodes[:, None, :] - nodes[:, :, None] * pv[:, None, :]
               + a0[:, None, None] * nodes[:, :, None] * nodes[:, None, :])
-        return a0, a1, a2
+        return a0, a1, a2, alpha * rho
 
     def _solve_batch(self, b: _Batch, R, T, Vd, c, rho, alpha, moments):
         """Exact minimiser of E over (R_j, T_j) for every node j of one batch.
@@ -198,27 +212,23 @@ class NodewiseSolver:
           sum wt x y^T = sum_i w_ij q_i (v_i - n_j)^T + R_j a2 + T_j a1^T,
         (a0, a1, a2 from ``data_moments``), so a batch touches each of its pairs once.
         """
-        J = b.J
-        a0, a1, a2 = (m[J] for m in moments)
-        RJ, TJ, nJ = R[J], T[J], self.g.nodes[J]
-        vi = b.vi
-        q = (alpha * rho[vi])[:, None] * (c[vi] - Vd[vi])
+        J, vi, take = b.J, b.vi, np.take        # np.take: several times faster than fancy indexing
+        a0, a1, a2 = (take(m, J, axis=0) for m in moments[:3])
+        RJ, TJ, nJ = take(R, J, axis=0), take(T, J, axis=0), b.nodes
+        q = take(moments[3], vi)[:, None] * (take(c, vi, axis=0) - take(Vd, vi, axis=0))
         nd, ns = len(vi), len(b.sk)
-        cols = np.empty((nd + ns + len(b.pk), 12))
+        cols = b.cols
         cols[:nd, :3] = q
         np.multiply(q[:, :, None], b.yd[:, None, :], out=cols[:nd, 3:].reshape(nd, 3, 3))
-        Tk = T[b.sk]
+        Tk = take(T, b.sk, axis=0)
         cols[nd:nd + ns, :3] = Tk
         np.multiply(Tk[:, :, None], b.se[:, None, :], out=cols[nd:nd + ns, 3:].reshape(ns, 3, 3))
-        cols[nd + ns:, :3] = T[b.pk] + np.einsum("pab,pb->pa", R[b.pk], b.pe)
-        cols[nd + ns:, 3:] = 0.0
+        cols[nd + ns:, :3] = take(T, b.pk, axis=0) + np.einsum("pab,pb->pa", take(R, b.pk, axis=0), b.pe)
         s = b.agg @ cols
-        Sxy = s[:, 3:].reshape(-1, 3, 3)
         Wsum = a0 + b.count
         Sy = a1 + b.s_sum
         Sx = s[:, :3] + np.einsum("jab,jb->ja", RJ, a1) + TJ * a0[:, None] + b.s_sum + b.c_sum
-        Sxy = Sxy + RJ @ a2 + TJ[:, :, None] * a1[:, None, :] + b.s_outer
-
+        Sxy = s[:, 3:].reshape(-1, 3, 3) + RJ @ a2 + TJ[:, :, None] * a1[:, None, :] + b.s_outer
         mu_y = Sy / Wsum[:, None]
         mu_x = Sx / Wsum[:, None]
         A = Sxy - Wsum[:, None, None] * mu_x[:, :, None] * mu_y[:, None, :]
@@ -227,12 +237,16 @@ class NodewiseSolver:
         # v'_i moves by w_ij (dR_j v_i + dtau_j), dtau_j = dT_j - dR_j n_j
         dR = Rn - RJ
         dtau = (Tn - TJ) - np.einsum("jab,jb->ja", dR, nJ)
-        Vd[vi] += b.wv[:, None] * (np.einsum("pab,pb->pa", dR[b.dl], self.V[vi]) + dtau[b.dl])
+        step = np.concatenate([dR, dtau[:, :, None]], axis=2)          # (len(J), 3, 4)
+        dV = np.einsum("pab,pb->pa", take(step, b.dl, axis=0), b.wv1)
+        Vd.reshape(-1)[b.vi3] += dV.ravel()
         R[J] = Rn
         T[J] = Tn
 
     def sweep(self, R, T, Vd, c, rho, alpha):
         """One Gauss-Seidel sweep over all nodes, batch by batch. Updates R, T, Vd in place."""
+        if not Vd.flags.c_contiguous:
+            raise ValueError("sweep updates Vd in place: it must be C-contiguous")
         moments = self.data_moments(rho, alpha)
         for b in self.batches:
             self._solve_batch(b, R, T, Vd, c, rho, alpha, moments)

@@ -32,6 +32,7 @@ class Stage:
 class FitTrace:
     energy: list = field(default_factory=list)        # E_total at the end of each stage
     residual: list = field(default_factory=list)      # mean forward distance at each iteration
+    movement: list = field(default_factory=list)      # largest point movement at each iteration
     iterations: int = 0
     stage_iterations: list = field(default_factory=list)
     nu: float | None = None                           # last robust kernel scale
@@ -81,7 +82,8 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
             done += 1
             if progress is not None:
                 progress(done / total)
-            if float(np.max(np.abs(Vd - before))) < tol:
+            trace.movement.append(float(np.max(np.abs(Vd - before))))
+            if trace.movement[-1] < tol:
                 break
         # the energy the solver minimised, for this stage's last correspondences
         trace.energy.append(solver.energy(R, T, c, rho, stage.alpha, Vd)[0])
