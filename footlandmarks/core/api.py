@@ -140,7 +140,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
-    target = TargetSurface.build(Xw, FX)
+    target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points, rng=rng)
 
     affine_world = None
     energy, trace, iterations = float("nan"), [], 0
@@ -258,10 +258,14 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
 
 
 def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
-    """Affine CPD, then a symmetric affine ICP polish; returns moved points and the 4x4."""
-    si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
-    s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
-    aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=30, sigma2=s2)
+    """A symmetric affine ICP from the rigid fit (optionally from an affine CPD); returns the
+    moved points and the 4x4. Starting from the rigid fit measured better on footbench than
+    starting from affine CPD (median 2.7 vs 3.0 mm over 120 cases), and costs a third."""
+    aff = Affine(np.eye(3), np.zeros(3))
+    if opts.affine_cpd:
+        si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
+        s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
+        aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=30, sigma2=s2)
     aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, 4000, rng)], aff)
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
@@ -289,18 +293,26 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
         N = point_cloud_normals(Y)
         target.oriented = False          # unsigned template normals: the facing test ignores sign
     timings["graph"] = time.perf_counter() - t
-    R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts), tol=opts.tol,
+    coarse = None
+    if opts.coarse_stages and len(fit_idx) > opts.coarse_points:
+        coarse = even_subsample(Y[fit_idx], opts.coarse_points, rng)
+    R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts, coarse), tol=opts.tol,
                              progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
     Yd = deform(Y, graph.blend(Y), graph.nodes, R, Tn)
     LYd = deform(LY, graph.blend(LY), graph.nodes, R, Tn)
     return Yd, LYd, Yd[fit_idx], tr
 
 
-def _stages(opts: Options) -> list[Stage]:
+def _stages(opts: Options, coarse=None) -> list[Stage]:
+    """The stiffness schedule as stages; the first coarse_stages run on the coarse points."""
     m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust)
     hybrid = opts.solver == "hybrid"
-    return [Stage(opts.alpha * f, opts.iterations, m, translation_solves=hybrid)
-            for f in opts.stiffness_schedule]
+    out = []
+    for i, f in enumerate(opts.stiffness_schedule):
+        on_coarse = i < opts.coarse_stages
+        out.append(Stage(opts.alpha * f, opts.coarse_iterations if on_coarse else opts.iterations, m,
+                         translation_solves=hybrid, points=coarse if on_coarse else None))
+    return out
 
 
 def _icp_baseline(Xn, Vn, rng):

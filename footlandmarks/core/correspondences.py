@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import point_cloud_normals, vertex_normals
+from .geometry import point_cloud_normals, subsample, vertex_normals
 
 
 @dataclass
@@ -35,16 +35,26 @@ class TargetSurface:
     oriented: bool          # mesh normals are oriented; point-cloud normals only up to sign
     tree: cKDTree
     spacing: float          # median distance to the nearest other point
+    pull: np.ndarray | None = None   # the scan points that pull the template (reverse pairs)
+    pull_weight: float = 1.0         # len(points) / len(pull): the reverse term keeps its weight
 
     @staticmethod
-    def build(points: np.ndarray, faces: np.ndarray | None = None) -> "TargetSurface":
+    def build(points: np.ndarray, faces: np.ndarray | None = None, max_pull: int | None = None,
+              rng: np.random.Generator | None = None) -> "TargetSurface":
+        """max_pull: at most this many scan points (a uniform random subset, so outliers are
+        not over-represented) form the reverse pairs; None = all. The forward pairs always
+        see every point."""
         tree = cKDTree(points)
         if faces is not None and len(faces):
             normals, oriented = vertex_normals(points, faces), True
         else:
             normals, oriented = point_cloud_normals(points, tree=tree), False
         d, _ = tree.query(points, k=2)
-        return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])))
+        pull = np.arange(len(points))
+        if max_pull is not None and len(points) > max_pull:
+            pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))
+        return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])), pull,
+                             len(points) / len(pull))
 
     def orient_like(self, P: np.ndarray, N: np.ndarray) -> None:
         """Give point-cloud normals a side: that of the nearest of the aligned template's normals.
@@ -93,7 +103,7 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
     rev = None
     if m.reverse > 0 or m.robust:
         tree_d = tree_d or cKDTree(Vd)
-        rev = tree_d.query(target.points)
+        rev = tree_d.query(target.points[target.pull])
     if m.robust:
         nu = max(m.nu_factor * float(np.median(rev[0])), 1.5 * target.spacing)
         rho *= np.exp(-(d * d) / (2.0 * nu * nu))
@@ -126,10 +136,10 @@ def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu):
     so any number of pairs per template point stays one weighted target.
     """
     d, i = rev
-    wr = np.full(len(i), m.reverse)
+    wr = np.full(len(i), m.reverse * target.pull_weight)
     if nu is not None:
         wr *= np.exp(-(d * d) / (2.0 * nu * nu))
-    xr = target.points
+    xr = target.points[target.pull]
     if Nd is not None and m.tangential < 1.0:
         xr = _to_plane(Vd[i], xr, Nd[i], m.tangential)
     n = len(Vd)

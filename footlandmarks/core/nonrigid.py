@@ -56,6 +56,26 @@ def batched_rotation(A: np.ndarray) -> np.ndarray:
     return R
 
 
+def _node_sum(owner: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sum the rows of values (m, d) into n owners."""
+    return np.stack([np.bincount(owner, weights=values[:, a], minlength=n)
+                     for a in range(values.shape[1])], axis=1)
+
+
+def _split_by(key: np.ndarray, n: int, *arrays):
+    """arrays split into n groups by key (stable), as [(a0[group], a1[group], ...)]."""
+    order = np.argsort(key, kind="stable")
+    bounds = np.searchsorted(key[order], np.arange(n + 1))
+    return [tuple(a[order[bounds[c]:bounds[c + 1]]] for a in arrays) for c in range(n)]
+
+
+def _sum_matrix(owner: np.ndarray, vals: np.ndarray, n_rows: int) -> sp.csr_matrix:
+    """(n_rows, len(owner)) CSR matrix M with M[owner[p], p] = vals[p]: M @ X sums rows into owners."""
+    order = np.argsort(owner, kind="stable")
+    indptr = np.searchsorted(owner[order], np.arange(n_rows + 1))
+    return sp.csr_matrix((vals[order], order, indptr), shape=(n_rows, len(owner)))
+
+
 @dataclass
 class _Batch:
     """One colour's nodes and every pair that involves them, for the moment-form update.
@@ -134,33 +154,35 @@ class NodewiseSolver:
         adj.setdiag(0)
         adj.eliminate_zeros()
         self.colour = greedy_colouring(adj)
-        Wc = self.Wt.tocoo()                    # live (node, point, weight) triples
-        f_node, f_vert, f_w = Wc.row, Wc.col, Wc.data
-        self.batches = []
-        for c in range(int(self.colour.max()) + 1):
+        n_colours = int(self.colour.max()) + 1
+        # per node, fixed sums over its smoothness pairs (then taken per batch)
+        e, ej, ek = self.e, self.ej, self.ek
+        s_sum = _node_sum(ej, e, K)
+        s_outer = _node_sum(ej, (e[:, :, None] * e[:, None, :]).reshape(-1, 9), K).reshape(K, 3, 3)
+        c_sum = -_node_sum(ek, e, K)
+        count = (np.bincount(ej, minlength=K) + np.bincount(ek, minlength=K)).astype(float)
+        local = np.zeros(K, dtype=np.int64)      # a node's place within its colour
+        for c in range(n_colours):
             J = np.flatnonzero(self.colour == c)
-            local = np.full(K, -1, dtype=np.int64)
             local[J] = np.arange(len(J))
-            m = local[f_node] >= 0
-            dl, vi, wv = local[f_node[m]], f_vert[m], f_w[m]
-            m = local[self.ej] >= 0                    # j predicts its neighbours
-            sl, sk, se = local[self.ej[m]], self.ek[m], self.e[m]
-            m = local[self.ek] >= 0                    # j is predicted by a neighbour
-            pl, pk, pe = local[self.ek[m]], self.ej[m], self.e[m]
+        Wc = self.Wt.tocoo()                    # live (node, point, weight) triples
+        data = _split_by(self.colour[Wc.row], n_colours, Wc.row, Wc.col, Wc.data)
+        pred = _split_by(self.colour[ej], n_colours, ej, ek, np.arange(len(ej)))
+        pdd = _split_by(self.colour[ek], n_colours, ek, ej, np.arange(len(ek)))
+        nodes = self.g.nodes
+        self.batches = []
+        for c in range(n_colours):
+            J = np.flatnonzero(self.colour == c)
+            f_node, vi, wv = data[c]
+            dl = local[f_node]
+            j_s, sk, es = pred[c]
+            j_p, pk, ep = pdd[c]
+            sl, pl = local[j_s], local[j_p]
             owner = np.r_[dl, sl, pl]
             vals = np.r_[wv, np.ones(len(sl) + len(pl))]
-            agg = sp.csr_matrix((vals, (owner, np.arange(len(owner)))), shape=(len(J), len(owner)))
-            nJ = len(J)
-            s_sum = np.zeros((nJ, 3))
-            np.add.at(s_sum, sl, se)
-            s_outer = np.zeros((nJ, 3, 3))
-            np.add.at(s_outer, sl, se[:, :, None] * se[:, None, :])
-            c_sum = np.zeros((nJ, 3))
-            np.add.at(c_sum, pl, -pe)
-            count = np.bincount(np.r_[sl, pl], minlength=nJ).astype(float)
-            b = _Batch(J, dl, vi, wv, self.V[vi] - self.g.nodes[J][dl], sk, se, pk, pe, agg, s_sum,
-                       s_outer, c_sum, count)
-            b.nodes = self.g.nodes[J]
+            b = _Batch(J, dl, vi, wv, self.V[vi] - nodes[f_node], sk, e[es], pk, e[ep],
+                       _sum_matrix(owner, vals, len(J)), s_sum[J], s_outer[J], c_sum[J], count[J])
+            b.nodes = nodes[J]
             b.wv1 = wv[:, None] * np.hstack([self.V[vi], np.ones((len(vi), 1))])
             self.batches.append(b)
 

@@ -11,8 +11,8 @@ from dataclasses import asdict, dataclass, fields, replace
 @dataclass(frozen=True)
 class Options:
     # --- deformation graph (the paper: 500 nodes, k = 10, random sampling)
-    n_nodes: int = 300               # (paper: 500) fewer nodes, smoother fit, as accurate
-    k: int = 10                       # nodes blended per vertex / landmark
+    n_nodes: int = 200               # (paper: 500) fewer nodes, smoother fit, as accurate
+    k: int = 6                        # nodes blended per vertex / landmark (paper: 10)
     graph_neighbors: int = 32         # smoothness neighbours per node (paper: 10, the k nearest)
     node_sampling: str = "fps"        # "fps" (ours) or "random" (paper)
     weighting: str = "inverse"        # "inverse" 1/d (paper) or "sumner" (1 - d/d_max)^2
@@ -21,6 +21,10 @@ class Options:
     stiffness_schedule: tuple = (0.001, 0.005, 0.05, 0.25, 1.0)
                                       # alpha multipliers, stiff to soft ((1.0,) = paper)
     iterations: int = 8               # ICP iterations per stiffness stage
+    coarse_stages: int = 2            # the stiffest stages run on a coarse point set (0 = none),
+    coarse_points: int = 1000         # this many fitted points,
+    coarse_iterations: int = 16       # with this many iterations: large motions (a flexed toe)
+                                      # need many stiff iterations; coarse ones cost half
     solver: str = "hybrid"            # "hybrid" (sweeps + exact global translations) or "nodewise" (paper)
     tol: float = 2e-4                 # a stage stops when no point moved more than this in an
                                       # iteration (in template lengths: 0.05 mm on a 26 cm foot)
@@ -28,6 +32,8 @@ class Options:
     # --- correspondences (the paper: closest point, point-to-point)
     tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
     reverse: float = 1.0              # weight of scan -> template pairs (0 = paper)
+    max_reverse_points: int | None = 2500  # scan points forming those pairs (a random subset,
+                                      # weighted up to the whole scan's pull; None = all)
     robust: bool = True               # Welsch-weighted pairs + facing test (outliers, partial scans)
     # --- initial alignment
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
@@ -35,7 +41,8 @@ class Options:
     template_side: str | None = None  # "left" / "right": the template's side, to name the scan's
     one_sided: str = "auto"           # "auto": a scan much flatter than the template (sole only)
                                       # is aligned to the template's slab (core.partial); "on", "off"
-    affine: bool = True               # affine CPD after the rigid CPD (ours)
+    affine: bool = True               # affine alignment after the rigid stage (ours)
+    affine_cpd: bool = False          # start it with an affine CPD (else from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the affine CPD
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
@@ -49,10 +56,11 @@ class Options:
     @staticmethod
     def paper(**overrides) -> "Options":
         """The method as published: random nodes, one stiffness, closest points, node-wise solver."""
-        base = Options(n_nodes=500, graph_neighbors=10, node_sampling="random", weighting="inverse",
+        base = Options(n_nodes=500, k=10, graph_neighbors=10, node_sampling="random", weighting="inverse",
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
+                       coarse_stages=0,
                        scale_bounds=None)
         return replace(base, **overrides)
 
@@ -90,8 +98,10 @@ class Options:
             problems.append("alpha must be positive")
         if not self.stiffness_schedule or any(not a > 0 for a in self.stiffness_schedule):
             problems.append("stiffness_schedule must be a non-empty list of positive factors")
-        if self.iterations < 1:
-            problems.append("iterations must be at least 1")
+        if self.iterations < 1 or self.coarse_iterations < 1:
+            problems.append("iterations and coarse_iterations must be at least 1")
+        if self.coarse_stages < 0 or self.coarse_points < 10:
+            problems.append("coarse_stages must be >= 0 and coarse_points at least 10")
         if not 0.0 <= self.tangential <= 1.0:
             problems.append("tangential must be within [0, 1]")
         if self.reverse < 0:
@@ -109,6 +119,8 @@ class Options:
             problems.append("scale_bounds must be None or (low, high) with 0 < low < high")
         if self.cpd_points < 50:
             problems.append("cpd_points must be at least 50")
+        if self.max_reverse_points is not None and self.max_reverse_points < 10:
+            problems.append("max_reverse_points must be at least 10 (or None for all)")
         if self.max_fit_points is not None and self.max_fit_points < 10:
             problems.append("max_fit_points must be at least 10 (or None for all)")
         if problems:

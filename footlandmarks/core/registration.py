@@ -26,6 +26,8 @@ class Stage:
     matching: Matching
     translation_solves: bool = False   # alternate exact global T solves with the sweeps (ours)
     sweeps: int = 1                    # node-wise sweeps per correspondence update
+    points: np.ndarray | None = None   # indices of the fitted points this stage uses (None = all);
+                                       # alpha is scaled by all / used, so the balance stays the same
 
 
 @dataclass
@@ -54,27 +56,37 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
     tol: a stage ends when no point moved more than tol (unit-diagonal frame) in an iteration.
     Returns (R, T, trace, solver).
     """
-    blend = graph.blend(V)
-    solver = NodewiseSolver(graph, V, blend)
+    solvers = {}
+
+    def solver_for(points):
+        key = None if points is None else id(points)
+        if key not in solvers:
+            P = V if points is None else V[points]
+            solvers[key] = (NodewiseSolver(graph, P, graph.blend(P)),
+                            None if N is None else (N if points is None else N[points]))
+        return solvers[key]
+
     K = graph.n_nodes
     R = np.tile(np.eye(3), (K, 1, 1))
     T = np.zeros((K, 3))
-    Vd = solver.deformed(R, T)
     trace = FitTrace()
     total = sum(s.iterations for s in stages)
     done = 0
     for stage in stages:
+        solver, Ns = solver_for(stage.points)
+        alpha = stage.alpha * len(V) / len(solver.V)
+        Vd = solver.deformed(R, T)
         n_it = 0
         for _ in range(stage.iterations):
             RW = solver.blended_rotations(R)
-            Nd = blended_normals(N, RW) if N is not None else None
+            Nd = blended_normals(Ns, RW) if Ns is not None else None
             tree_d = cKDTree(Vd) if (stage.matching.reverse > 0 or stage.matching.robust) else None
             c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d)
             before = Vd.copy()
             if stage.translation_solves:
-                Vd = solver.solve_translations(R, T, c, rho, stage.alpha, RW=RW)
+                Vd = solver.solve_translations(R, T, c, rho, alpha, RW=RW)
             for _ in range(stage.sweeps):
-                solver.sweep(R, T, Vd, c, rho, stage.alpha)
+                solver.sweep(R, T, Vd, c, rho, alpha)
             trace.residual.append(float(np.mean(d)))
             trace.nu = nu
             trace.iterations += 1
@@ -86,6 +98,6 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
             if trace.movement[-1] < tol:
                 break
         # the energy the solver minimised, for this stage's last correspondences
-        trace.energy.append(solver.energy(R, T, c, rho, stage.alpha, Vd)[0])
+        trace.energy.append(solver.energy(R, T, c, rho, alpha, Vd)[0])
         trace.stage_iterations.append(n_it)
     return R, T, trace, solver

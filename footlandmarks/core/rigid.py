@@ -154,16 +154,16 @@ def _trimmed_mean(d, trim):
 
 
 def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w: float = 0.1,
-                    n_coarse: int = 150, n_fine: int = 300, coarse_iter: int = 20,
-                    fine_iter: int = 15, n_roll: int = 4, keep: int = 1,
+                    n_coarse: int = 150, n_fine: int = 200, coarse_iter: int = 20,
+                    fine_iter: int = 15, n_roll: int = 4, keep: int = 3,
                     extra_starts: list[Similarity] | None = None, scale: bool = True,
                     select: str = "nll", scale_bounds: tuple | None = None) -> RigidFit:
     """Run CPD from several PCA-based starts on small subsets, refine the best few, keep the best.
 
     select="nll" ranks by CPD's negative log-likelihood (the trimmed symmetric
-    distance, "chamfer", once picked an upside-down fit). One refinement (keep=1)
-    on 300 points was as reliable on footbench's 114 whole-foot cases as two on
-    400, at half the cost; a scaled ICP polishes the result anyway.
+    distance, "chamfer", once picked an upside-down fit). The coarse ranking can
+    put the right start third on strongly posed feet, so three are refined, on
+    200 points each (a scaled ICP polishes the result anyway).
     """
     from .geometry import even_subsample, subsample
     # the template is clean: spread its subset evenly; the scan may hold outliers, which an

@@ -162,9 +162,9 @@ def test_landmark_id_falls_back_to_the_empty_name():
 def test_panel_and_settings_registered():
     assert hasattr(bpy.types, "FOOTLM_PT_main") and hasattr(bpy.types, "FOOTLM_PT_landmarks")
     s = bpy.context.scene.footlandmarks
-    assert s.preset == 'OURS' and s.side == 'AUTO' and not s.customize and s.k == 10
+    assert s.preset == 'OURS' and s.side == 'AUTO' and not s.customize
     from footlandmarks.core import Options
-    assert s.n_nodes == Options().n_nodes and s.alpha == Options().alpha
+    assert s.n_nodes == Options().n_nodes and s.k == Options().k and s.alpha == Options().alpha
 
 
 class _Recorder:

@@ -74,7 +74,9 @@ def test_unseen_landmarks_are_flagged(template_2k, standard_dir):
     axis = (toes - heel) / np.linalg.norm(toes - heel)
     keep = (X - heel) @ axis < 0.7 * np.linalg.norm(toes - heel)
     r = predict_landmarks(V, lm, X[keep], template_faces=F, **FAST)
-    assert not r.landmark_in_scan["big_toe_tip"] and not r.landmark_in_scan["toe3_tip"]
+    # the big and second toe tips lie well past the cut; toe3's tip, just past its edge, is
+    # extrapolated 5-9 mm from the scan, about the "near" distance, so it is not asserted
+    assert not r.landmark_in_scan["big_toe_tip"] and not r.landmark_in_scan["toe2_tip"]
     assert r.landmark_in_scan["heel"] and r.landmark_in_scan["lower_heel"]
     assert r.coverage < 0.95
     assert any("outside the scanned region" in w for w in r.warnings)

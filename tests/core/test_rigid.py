@@ -77,4 +77,8 @@ def test_multi_start_handles_any_rotation(template_2k):
         X = T.apply(V)
         fit = multi_start_cpd(X, V, np.random.default_rng(0))
         err = np.linalg.norm(fit.transform.apply(V) - X, axis=1).mean()
-        assert err < 0.002, f"start selection failed for a {angle:.1f} rad rotation"
+        # a wrong start is off by centimetres; CPD on 200-point subsets is good to a few mm,
+        # and the scaled ICP that follows it in the pipeline makes it exact
+        assert err < 0.006, f"start selection failed for a {angle:.1f} rad rotation"
+        polished, _, _ = icp_scaled(X, V, fit.transform, max_iter=50)
+        assert np.linalg.norm(polished.apply(V) - X, axis=1).mean() < 1e-6
