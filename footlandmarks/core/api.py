@@ -7,7 +7,7 @@
 Pipeline: both sets normalised (unit robust bounding-box diagonal) -> rigid
 CPD with scale from several starts, for the template and (side="auto") its
 mirror image -> the scan is mapped into the template's normalised frame, where
-everything after runs -> (ours) affine CPD -> deformation graph fitted by
+everything after runs -> (ours) affine CPD + ICP -> deformation graph fitted by
 non-rigid ICP, stiff to soft -> landmarks moved by the graph, mapped back to
 the scan's frame. ``method="icp"`` / ``"cpd"`` run the paper's baselines
 through the same inputs and the same result type.
@@ -258,9 +258,12 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
 
 
 def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
-    """A symmetric affine ICP from the rigid fit (optionally from an affine CPD); returns the
-    moved points and the 4x4. Starting from the rigid fit measured better on footbench than
-    starting from affine CPD (median 2.7 vs 3.0 mm over 120 cases), and costs a third."""
+    """Affine CPD, then a symmetric affine ICP polish; returns the moved points and the 4x4.
+
+    Without the CPD (affine_cpd=False, the ICP from the rigid fit) footbench's medians
+    were lower, but on the real scans the ICP alone bent the template to the scan's
+    different ankle cut (left/right disagreement 7.6 mm instead of 3.6): CPD's outlier
+    model keeps what the template does not have from pulling it."""
     aff = Affine(np.eye(3), np.zeros(3))
     if opts.affine_cpd:
         si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)

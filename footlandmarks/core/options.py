@@ -32,7 +32,7 @@ class Options:
     # --- correspondences (the paper: closest point, point-to-point)
     tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
     reverse: float = 1.0              # weight of scan -> template pairs (0 = paper)
-    max_reverse_points: int | None = 2500  # scan points forming those pairs (a random subset,
+    max_reverse_points: int | None = 5000  # scan points forming those pairs (a random subset,
                                       # weighted up to the whole scan's pull; None = all)
     robust: bool = True               # Welsch-weighted pairs + facing test (outliers, partial scans)
     # --- initial alignment
@@ -42,7 +42,7 @@ class Options:
     one_sided: str = "auto"           # "auto": a scan much flatter than the template (sole only)
                                       # is aligned to the template's slab (core.partial); "on", "off"
     affine: bool = True               # affine alignment after the rigid stage (ours)
-    affine_cpd: bool = False          # start it with an affine CPD (else from the rigid fit)
+    affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the affine CPD
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);

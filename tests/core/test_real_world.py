@@ -133,3 +133,25 @@ def test_sole_only_scan_is_aligned_to_the_templates_sole(template_2k, standard_d
     assert err < 8.0, per                     # before core.partial: 130 mm, turned end to end
     off = predict_landmarks(V, lm, X, template_faces=F, one_sided="off", **FAST)
     assert any("one_sided is off" in w for w in off.warnings)
+
+
+def test_real_left_and_right_scans_agree(data_dir):
+    """The two real scans of one person: each gets its side, and the right foot's landmarks,
+    mirrored onto the left foot, land where the left foot's own are. The real scans are cut
+    at the ankle unlike the template, which footbench never tests; an affine step without
+    CPD's outlier model once bent the template there (7.6 mm mean, 18 mm at toe 5)."""
+    import os
+    from footlandmarks.batch import find_template_landmarks
+    from footlandmarks.consistency import left_right_consistency
+    from footlandmarks.core import Options
+    from footlandmarks.core.meshio import read_mesh
+    find = os.path.join(data_dir, "find_template")
+    t = read_mesh(os.path.join(find, "template.obj"))
+    lm = find_template_landmarks(find, t.vertices)
+    left = read_mesh(os.path.join(data_dir, "scans", "dupontgu_left_foot.stl"))
+    right = read_mesh(os.path.join(data_dir, "scans", "dupontgu_right_foot.stl"))
+    rl, rr, dis = left_right_consistency(t.vertices, t.faces, lm, left, right,
+                                         Options(template_side="left"))
+    assert rl.target_side == "left" and rr.target_side == "right"
+    d = np.array(list(dis.values())) * 1000.0
+    assert d.mean() < 5.0 and d.max() < 9.0, dict(zip(dis, d.round(1)))
