@@ -35,8 +35,14 @@ class TargetSurface:
     oriented: bool          # mesh normals are oriented; point-cloud normals only up to sign
     tree: cKDTree
     spacing: float          # median distance to the nearest other point
-    pull: np.ndarray | None = None   # the scan points that pull the template (reverse pairs)
-    pull_weight: float = 1.0         # len(points) / len(pull): the reverse term keeps its weight
+    pull: np.ndarray | None = None   # indices of the scan points that pull the template
+                                     # (reverse pairs); None = all
+
+    def __post_init__(self):
+        if self.pull is None:
+            self.pull = np.arange(len(self.points))
+        self.pull_points = self.points[self.pull]           # gathered once, used every iteration
+        self.pull_weight = len(self.points) / len(self.pull)  # the reverse term keeps its weight
 
     @staticmethod
     def build(points: np.ndarray, faces: np.ndarray | None = None, max_pull: int | None = None,
@@ -50,11 +56,10 @@ class TargetSurface:
         else:
             normals, oriented = point_cloud_normals(points, tree=tree), False
         d, _ = tree.query(points, k=2)
-        pull = np.arange(len(points))
+        pull = None
         if max_pull is not None and len(points) > max_pull:
             pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))
-        return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])), pull,
-                             len(points) / len(pull))
+        return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])), pull)
 
     def orient_like(self, P: np.ndarray, N: np.ndarray) -> None:
         """Give point-cloud normals a side: that of the nearest of the aligned template's normals.
@@ -103,7 +108,7 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
     rev = None
     if m.reverse > 0 or m.robust:
         tree_d = tree_d or cKDTree(Vd)
-        rev = tree_d.query(target.points[target.pull])
+        rev = tree_d.query(target.pull_points)
     if m.robust:
         nu = max(m.nu_factor * float(np.median(rev[0])), 1.5 * target.spacing)
         rho *= np.exp(-(d * d) / (2.0 * nu * nu))
@@ -139,7 +144,7 @@ def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu):
     wr = np.full(len(i), m.reverse * target.pull_weight)
     if nu is not None:
         wr *= np.exp(-(d * d) / (2.0 * nu * nu))
-    xr = target.points[target.pull]
+    xr = target.pull_points
     if Nd is not None and m.tangential < 1.0:
         xr = _to_plane(Vd[i], xr, Nd[i], m.tangential)
     n = len(Vd)

@@ -100,12 +100,12 @@ class _Batch:
     s_outer: np.ndarray  #   and of y y^T, (len(J), 3, 3)
     c_sum: np.ndarray    #   sum of the predicted pairs' constant part -(n_j - n_k), (len(J), 3)
     count: np.ndarray    #   number of smoothness pairs (weight 1 each), (len(J),)
+    nodes: np.ndarray    # the batch's node positions, (len(J), 3)
+    wv1: np.ndarray      # data pairs: w_ij [v_i, 1], (pairs, 4), for the update of v'_i
 
     def __post_init__(self):
-        # fixed per batch, so gathered once: node positions, w_ij [v_i, 1] for the update of
-        # v'_i, flat indices of the points' coordinates, and the pair buffer (predicted
-        # pairs have y = 0: their x y^T columns stay zero)
-        self.nodes = None
+        # fixed per batch, so made once: flat indices of the points' coordinates, and the
+        # pair buffer (predicted pairs have y = 0: their x y^T columns stay zero)
         self.vi3 = (3 * self.vi[:, None] + np.arange(3)).ravel()
         self.cols = np.zeros((len(self.vi) + len(self.sk) + len(self.pk), 12))
 
@@ -180,11 +180,10 @@ class NodewiseSolver:
             sl, pl = local[j_s], local[j_p]
             owner = np.r_[dl, sl, pl]
             vals = np.r_[wv, np.ones(len(sl) + len(pl))]
-            b = _Batch(J, dl, vi, wv, self.V[vi] - nodes[f_node], sk, e[es], pk, e[ep],
-                       _sum_matrix(owner, vals, len(J)), s_sum[J], s_outer[J], c_sum[J], count[J])
-            b.nodes = nodes[J]
-            b.wv1 = wv[:, None] * np.hstack([self.V[vi], np.ones((len(vi), 1))])
-            self.batches.append(b)
+            self.batches.append(_Batch(
+                J, dl, vi, wv, self.V[vi] - nodes[f_node], sk, e[es], pk, e[ep],
+                _sum_matrix(owner, vals, len(J)), s_sum[J], s_outer[J], c_sum[J], count[J],
+                nodes[J], wv[:, None] * np.hstack([self.V[vi], np.ones((len(vi), 1))])))
 
     # ------------------------------------------------------------------ energy
     def blended_rotations(self, R: np.ndarray) -> np.ndarray:
@@ -309,9 +308,8 @@ class NodewiseSolver:
         Updates T in place and returns the new deformed points. The exact
         minimiser over T, so E never rises. RW: ``blended_rotations(R)`` if at hand.
         """
-        nodes, K = self.g.nodes, self.g.n_nodes
-        RW = self.blended_rotations(R) if RW is None else RW
-        base = np.einsum("nab,nb->na", RW, self.V) + self.W @ (nodes - np.einsum("kab,kb->ka", R, nodes))
+        K = self.g.n_nodes
+        base = self.deformed(R, np.zeros_like(T), RW)                    # the points with T = 0
         b = self.e - np.einsum("eab,eb->ea", R[self.ej], self.e)
         if self._pair_index is None:
             # each point adds rho_i w_ij w_il at (j, l): fixed positions, only the values change

@@ -234,9 +234,9 @@ def bounded_similarity(Y, X, scale_bounds: tuple | None) -> Similarity:
     if scale_bounds is None or scale_bounds[0] <= T.s <= scale_bounds[1]:
         return T
     s = float(np.clip(T.s, *scale_bounds))
-    R = weighted_similarity(Y, X, scale=False).R
+    # Umeyama's rotation does not depend on the scale: only the translation is solved again
     mu_y, mu_x = Y.mean(axis=0), X.mean(axis=0)
-    return Similarity(s, R, mu_x - s * (R @ mu_y))
+    return Similarity(s, T.R, mu_x - s * (T.R @ mu_y))
 
 
 def clip_scale(S: Similarity, scale_bounds: tuple | None) -> Similarity:
