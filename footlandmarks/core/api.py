@@ -36,6 +36,8 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
 
 METHODS = ("graph", "icp", "cpd")
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
+AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
+AFFINE_CPD_ITERATIONS = 30           # EM iterations of the affine CPD
 
 
 @dataclass
@@ -115,7 +117,10 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     names, L = validate.landmarks(template_landmarks)
     validate.landmarks_near(V, names, L)
     report = progress or (lambda f, s: None)
-    rng = np.random.default_rng(opts.seed)
+    # one random stream per stage: a stage's subsets then stay the same when another stage's
+    # settings change, so comparing two options compares the options, not two new draws
+    rng, rng_surface, rng_affine, rng_fit = (np.random.default_rng(s)
+                                             for s in np.random.SeedSequence(opts.seed).spawn(4))
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -140,7 +145,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
-    target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points, rng=rng)
+    target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points, rng=rng_surface)
 
     affine_world = None
     energy, trace, iterations = float("nan"), [], 0
@@ -150,25 +155,25 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         if opts.affine and not one_sided:
             t = time.perf_counter()
             report(0.1, "affine alignment")
-            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng)
+            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng_affine, target.tree)
             W4 = to_world.matrix()
             affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
-        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng, report, timings)
+        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings)
         timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
         energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
     elif method == "cpd":
         t = time.perf_counter()
         report(0.2, "non-rigid CPD")
-        si, sx = subsample(len(Y), 800, rng), subsample(len(Xw), 1200, rng)
+        si, sx = subsample(len(Y), 800, rng_fit), subsample(len(Xw), 1200, rng_fit)
         displace, iterations = cpd_nonrigid(Xw[sx], Y[si], w=opts.cpd_w, max_iter=80)
         Yd, LYd = displace(Y), displace(LY)
         timings["nonrigid"] = time.perf_counter() - t
-        fit_pts = Yd[even_subsample(Yd, 4000, rng)]
+        fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
     else:
         Yd, LYd = Y, LY
-        fit_pts = Yd[even_subsample(Yd, 4000, rng)]
+        fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
 
     t = time.perf_counter()
     report(0.95, "landmarks")
@@ -215,6 +220,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     """
     sides = _sides(opts)
     fits = {}
+    tree_x = cKDTree(Xn)             # built once: a real scan's tree costs more than the fits using it
     for mirrored in sides:
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
@@ -227,12 +233,13 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
         # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
         Vp = Vs[even_subsample(Vs, 1500, rng)]
         T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=10, trim=0.9, tol=1e-5,
-                             scale_bounds=opts.scale_bounds)
+                             scale_bounds=opts.scale_bounds, tree=tree_x)
         votes = [rig.cpd.objective / 0.3]
         if len(sides) == 2:
             Y = T.apply(Vp)
-            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6)
-            votes += [symmetric_fit_score(Y, Xn) / 0.006, symmetric_fit_score(A.apply(Y), Xn) / 0.005]
+            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6, tree_x=tree_x)
+            votes += [symmetric_fit_score(Y, Xn, tree_x=tree_x) / 0.006,
+                      symmetric_fit_score(A.apply(Y), Xn, tree_x=tree_x) / 0.005]
         fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2)
     if len(fits) == 2:
         gap = float(np.sum(fits[True][0] - fits[False][0]))     # > 0: the mirror fits worse
@@ -257,7 +264,7 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
     return fit.transform, fit.mirrored, margin, None
 
 
-def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
+def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None):
     """Affine CPD, then a symmetric affine ICP polish; returns the moved points and the 4x4.
 
     Without the CPD (affine_cpd=False, the ICP from the rigid fit) footbench's medians
@@ -268,8 +275,8 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng):
     if opts.affine_cpd:
         si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
-        aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=30, sigma2=s2)
-    aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, 4000, rng)], aff)
+        aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=AFFINE_CPD_ITERATIONS, sigma2=s2)
+    aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x)
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
     return aff.apply(Vw), aff.apply(Lw), A4

@@ -11,23 +11,25 @@ from dataclasses import asdict, dataclass, fields, replace
 @dataclass(frozen=True)
 class Options:
     # --- deformation graph (the paper: 500 nodes, k = 10, random sampling)
-    n_nodes: int = 200               # (paper: 500) fewer nodes, smoother fit, as accurate
-    k: int = 6                        # nodes blended per vertex / landmark (paper: 10)
+    n_nodes: int = 150               # (paper: 500) fewer nodes, smoother fit, as accurate
+    k: int = 8                        # nodes blended per vertex / landmark (paper: 10)
     graph_neighbors: int = 32         # smoothness neighbours per node (paper: 10, the k nearest)
     node_sampling: str = "fps"        # "fps" (ours) or "random" (paper)
-    weighting: str = "inverse"        # "inverse" 1/d (paper) or "sumner" (1 - d/d_max)^2
+    weighting: str = "sumner"         # "sumner" (1 - d/d_{k+1})^2 (ours: smooth, so landmarks
+                                      # depend less on where the nodes fell) or "inverse" 1/d (paper)
     # --- energy and solver (the paper: alpha = 2000, node-wise closed form)
     alpha: float = 2000.0             # final data weight; normalised frame, so unit-independent
     stiffness_schedule: tuple = (0.001, 0.005, 0.05, 0.25, 1.0)
                                       # alpha multipliers, stiff to soft ((1.0,) = paper)
-    iterations: int = 8               # ICP iterations per stiffness stage
+    iterations: int = 5               # ICP iterations per stiffness stage (the soft stages settle
+                                      # in a few; the stiff ones get coarse_iterations)
     coarse_stages: int = 2            # the stiffest stages run on a coarse point set (0 = none),
     coarse_points: int = 1000         # this many fitted points,
     coarse_iterations: int = 16       # with this many iterations: large motions (a flexed toe)
                                       # need many stiff iterations; coarse ones cost half
     solver: str = "hybrid"            # "hybrid" (sweeps + exact global translations) or "nodewise" (paper)
-    tol: float = 2e-4                 # a stage stops when no point moved more than this in an
-                                      # iteration (in template lengths: 0.05 mm on a 26 cm foot)
+    tol: float = 5e-4                 # a stage stops when no point moved more than this in an
+                                      # iteration (in template lengths: 0.13 mm on a 26 cm foot)
     max_fit_points: int | None = 3000  # template points in the data term (None = all: paper)
     # --- correspondences (the paper: closest point, point-to-point)
     tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
@@ -60,7 +62,7 @@ class Options:
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
-                       coarse_stages=0,
+                       coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
 

@@ -138,12 +138,14 @@ class RigidFit:
     scores: list
 
 
-def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9) -> float:
+def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9,
+                        tree_x: cKDTree | None = None) -> float:
     """Mean of the best `trim` fraction of closest-point distances, both directions.
 
     Trimming keeps outliers and partial overlap from deciding which start wins.
+    tree_x: a cKDTree of X if at hand (a scan's tree is the costly one).
     """
-    d1, _ = cKDTree(X).query(TY)
+    d1, _ = (tree_x or cKDTree(X)).query(TY)
     d2, _ = cKDTree(TY).query(X)
     return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
 
@@ -307,7 +309,7 @@ def _nearest_rotation(A):
 
 
 def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: int = 10,
-                         trim: float = 0.9, tol: float = 1e-7) -> Affine:
+                         trim: float = 0.9, tol: float = 1e-7, tree_x: cKDTree | None = None) -> Affine:
     """Polish an affine map of Y onto X with closest points taken both ways.
 
     Each iteration pairs every y with its closest x and every x with its
@@ -315,7 +317,7 @@ def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: i
     least squares for (A, t). Pairs from both sides keep it from shrinking
     onto part of the target, and it is exact when X equals the mapped Y.
     """
-    tree_x = cKDTree(X)
+    tree_x = tree_x or cKDTree(X)
     A = init
     prev = np.inf
     for _ in range(max_iter):

@@ -5,7 +5,9 @@ from scipy.spatial import cKDTree
 
 from footlandmarks.core.geometry import rotation_about
 from footlandmarks.core.graph import build_graph, deform
-from footlandmarks.core.nonrigid import NodewiseSolver
+import scipy.sparse as sp
+
+from footlandmarks.core.nonrigid import NodewiseSolver, greedy_colouring
 
 
 @pytest.fixture(scope="module")
@@ -127,6 +129,28 @@ def test_no_two_nodes_in_a_batch_interact(setup):
         live = sol.blend.w > 0                          # a point on a node has weight 0 elsewhere
         assert ((inb[sol.blend.idx] & live).sum(axis=1) <= 1).all()  # no shared vertex
         assert not (inb[sol.ej] & inb[sol.ek]).any()                # no smoothness edge
+
+
+def _graph(n, edges):
+    i, j = np.array(edges).T
+    A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    return (A + A.T).tocsr()
+
+
+@pytest.mark.parametrize("n, edges, colours", [
+    (6, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 0)], 2),        # even cycle: bipartite
+    (5, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0)], 3),                # odd cycle
+    (8, [(a, b) for a in range(4) for b in range(4, 8)], 2),         # complete bipartite K4,4
+    (4, [(a, b) for a in range(4) for b in range(a + 1, 4)], 4),     # clique
+    (3, [(0, 1)], 2),                                                # an isolated node
+])
+def test_colouring_is_proper_and_optimal_on_small_graphs(n, edges, colours):
+    # DSatur is exact on bipartite graphs and cycles; fewer colours = fewer batches per sweep
+    A = _graph(n, edges)
+    c = greedy_colouring(A)
+    r, k = A.nonzero()
+    assert (c >= 0).all() and not (c[r] == c[k]).any()
+    assert c.max() + 1 == colours
 
 
 def test_translation_solve_is_exact_and_monotone(setup):
