@@ -349,7 +349,10 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     # "near the scan": within a few times how far scan points are from the fit, and never
     # tighter than the scan's own sampling
     near = max(4.0 * float(np.median(d_rev)), 2.5 * target.spacing)
-    return {"landmark_distance": dist, "in_scan": dist <= near,
+    # and over it: a landmark past the scan's edge (a cut-off toe) can be as close as that,
+    # but its nearest scan point lies beside it (the edge), not below it along the normal
+    over = _tangential_offset(LYd, target) <= 2.5 * target.spacing
+    return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
             "residual": float(np.median(d_fit)), "coverage": float(np.mean(d_fit <= near)),
             "near": near, "spacing": target.spacing}
 
@@ -402,12 +405,25 @@ def surface_distance(P, target: TargetSurface, Xw, FX):
     """Distance of P to the scan Xw (mesh when FX is given, else its tangent planes nearby)."""
     if FX is not None:
         return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[1]
-    d, j = target.tree.query(P)
-    r = P - Xw[j]
-    dn = np.abs(np.einsum("ij,ij->i", r, target.normals[j]))
+    d, _ = target.tree.query(P)
+    dn = np.abs(_normal_offset(P, target))
     tangential = np.sqrt(np.maximum(d * d - dn * dn, 0.0))
     # within the local sample spacing the tangent plane is the better surface estimate
     return np.where(tangential < 2.0 * target.spacing, dn, d)
+
+
+def _normal_offset(P, target: TargetSurface):
+    """Signed offset of P from its nearest scan point along that point's normal."""
+    _, j = target.tree.query(P)
+    return np.einsum("ij,ij->i", P - target.points[j], target.normals[j])
+
+
+def _tangential_offset(P, target: TargetSurface):
+    """How far P lies beside (not above) its nearest scan point: small over the scanned
+    surface (at most about the point spacing), large past the scan's edge."""
+    d, _ = target.tree.query(P)
+    dn = _normal_offset(P, target)
+    return np.sqrt(np.maximum(d * d - dn * dn, 0.0))
 
 
 def _snap(P, target: TargetSurface, Xw, FX):
