@@ -37,7 +37,6 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
 METHODS = ("graph", "icp", "cpd")
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
-AFFINE_CPD_ITERATIONS = 30           # EM iterations of the affine CPD
 
 
 @dataclass
@@ -275,7 +274,7 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None):
     if opts.affine_cpd:
         si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
-        aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=AFFINE_CPD_ITERATIONS, sigma2=s2)
+        aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
     aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x)
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t

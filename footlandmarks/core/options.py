@@ -47,6 +47,8 @@ class Options:
     affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the affine CPD
+    affine_iterations: int = 10       # its EM iterations: stopped early, it keeps the affine
+                                      # map close to the rigid one (30 scored 3.18 mm, 10: 3.00)
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
                                       # keeps a partial scan from shrinking the template
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
@@ -119,6 +121,8 @@ class Options:
         if self.scale_bounds is not None and not (
                 len(self.scale_bounds) == 2 and 0 < self.scale_bounds[0] < self.scale_bounds[1]):
             problems.append("scale_bounds must be None or (low, high) with 0 < low < high")
+        if self.affine_iterations < 1:
+            problems.append("affine_iterations must be at least 1")
         if self.cpd_points < 50:
             problems.append("cpd_points must be at least 50")
         if self.max_reverse_points is not None and self.max_reverse_points < 10:
