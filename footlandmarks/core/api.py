@@ -350,9 +350,12 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     near = max(4.0 * float(np.median(d_rev)), 2.5 * target.spacing)
     # and over it: a landmark past the scan's edge (a cut-off toe) can be as close as that,
     # but its nearest scan point lies beside it (the edge), not below it along the normal
-    over = _tangential_offset(LYd, target) <= 2.5 * target.spacing
+    # (40 full scans: above 3 x the spacing at 1 of 480 landmarks as point clouds, none as
+    # meshes; the cut-off big and second toe tips of 20 cut scans: 2.7 x or more, median 4-5 x)
+    over = _tangential_offset(LYd, target) <= 3.0 * target.spacing
+    covered = (d_fit <= near) & (_tangential_offset(fit_pts, target) <= 3.0 * target.spacing)
     return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
-            "residual": float(np.median(d_fit)), "coverage": float(np.mean(d_fit <= near)),
+            "residual": float(np.median(d_fit)), "coverage": float(np.mean(covered)),
             "near": near, "spacing": target.spacing}
 
 
