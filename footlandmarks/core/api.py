@@ -343,7 +343,7 @@ def _icp_baseline(Xn, Vn, rng):
 def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     """Distances to the scan, which landmarks the scan saw, residual and coverage (working frame)."""
     dist = surface_distance(LYd, target, Xw, FX)
-    d_fit = target.tree.query(fit_pts)[0]
+    d_fit, _, beside_fit = _offsets(fit_pts, target)
     d_rev = cKDTree(fit_pts).query(Xw)[0]
     # "near the scan": within a few times how far scan points are from the fit, and never
     # tighter than the scan's own sampling
@@ -352,8 +352,8 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     # but its nearest scan point lies beside it (the edge), not below it along the normal
     # (40 full scans: above 3 x the spacing at 1 of 480 landmarks as point clouds, none as
     # meshes; the cut-off big and second toe tips of 20 cut scans: 2.7 x or more, median 4-5 x)
-    over = _tangential_offset(LYd, target) <= 3.0 * target.spacing
-    covered = (d_fit <= near) & (_tangential_offset(fit_pts, target) <= 3.0 * target.spacing)
+    over = _offsets(LYd, target)[2] <= 3.0 * target.spacing
+    covered = (d_fit <= near) & (beside_fit <= 3.0 * target.spacing)
     return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
             "residual": float(np.median(d_fit)), "coverage": float(np.mean(covered)),
             "near": near, "spacing": target.spacing}
@@ -407,25 +407,19 @@ def surface_distance(P, target: TargetSurface, Xw, FX):
     """Distance of P to the scan Xw (mesh when FX is given, else its tangent planes nearby)."""
     if FX is not None:
         return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[1]
-    d, _ = target.tree.query(P)
-    dn = np.abs(_normal_offset(P, target))
-    tangential = np.sqrt(np.maximum(d * d - dn * dn, 0.0))
+    d, dn, tangential = _offsets(P, target)
     # within the local sample spacing the tangent plane is the better surface estimate
     return np.where(tangential < 2.0 * target.spacing, dn, d)
 
 
-def _normal_offset(P, target: TargetSurface):
-    """Signed offset of P from its nearest scan point along that point's normal."""
-    _, j = target.tree.query(P)
-    return np.einsum("ij,ij->i", P - target.points[j], target.normals[j])
+def _offsets(P, target: TargetSurface):
+    """(distance, offset along the normal, offset beside it) of P from its nearest scan point.
 
-
-def _tangential_offset(P, target: TargetSurface):
-    """How far P lies beside (not above) its nearest scan point: small over the scanned
-    surface (at most about the point spacing), large past the scan's edge."""
-    d, _ = target.tree.query(P)
-    dn = _normal_offset(P, target)
-    return np.sqrt(np.maximum(d * d - dn * dn, 0.0))
+    The last is small over the scanned surface (at most about the point spacing) and
+    large past the scan's edge, where the nearest point lies beside P, not below it."""
+    d, j = target.tree.query(P)
+    dn = np.abs(np.einsum("ij,ij->i", P - target.points[j], target.normals[j]))
+    return d, dn, np.sqrt(np.maximum(d * d - dn * dn, 0.0))
 
 
 def _snap(P, target: TargetSurface, Xw, FX):
