@@ -37,6 +37,8 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
 METHODS = ("graph", "icp", "cpd")
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
+BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
+                                      # this many scan spacings is past the scan's edge (_diagnostics)
 
 
 @dataclass
@@ -352,8 +354,9 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     # but its nearest scan point lies beside it (the edge), not below it along the normal
     # (40 full scans: above 3 x the spacing at 1 of 480 landmarks as point clouds, none as
     # meshes; the cut-off big and second toe tips of 20 cut scans: 2.7 x or more, median 4-5 x)
-    over = _offsets(LYd, target)[2] <= 3.0 * target.spacing
-    covered = (d_fit <= near) & (beside_fit <= 3.0 * target.spacing)
+    beside = BESIDE_LIMIT * target.spacing
+    over = _offsets(LYd, target)[2] <= beside
+    covered = (d_fit <= near) & (beside_fit <= beside)
     return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
             "residual": float(np.median(d_fit)), "coverage": float(np.mean(covered)),
             "near": near, "spacing": target.spacing}

@@ -174,9 +174,9 @@ class NodewiseSolver:
         s_outer = _node_sum(ej, (e[:, :, None] * e[:, None, :]).reshape(-1, 9), K).reshape(K, 3, 3)
         c_sum = -_node_sum(ek, e, K)
         count = (np.bincount(ej, minlength=K) + np.bincount(ek, minlength=K)).astype(float)
+        groups = [np.flatnonzero(self.colour == c) for c in range(n_colours)]
         local = np.zeros(K, dtype=np.int64)      # a node's place within its colour
-        for c in range(n_colours):
-            J = np.flatnonzero(self.colour == c)
+        for J in groups:
             local[J] = np.arange(len(J))
         Wc = self.Wt.tocoo()                    # live (node, point, weight) triples
         data = _split_by(self.colour[Wc.row], n_colours, Wc.row, Wc.col, Wc.data)
@@ -184,8 +184,7 @@ class NodewiseSolver:
         pdd = _split_by(self.colour[ek], n_colours, ek, ej, np.arange(len(ek)))
         nodes = self.g.nodes
         self.batches = []
-        for c in range(n_colours):
-            J = np.flatnonzero(self.colour == c)
+        for c, J in enumerate(groups):
             f_node, vi, wv = data[c]
             dl = local[f_node]
             j_s, sk, es = pred[c]

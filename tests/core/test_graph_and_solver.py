@@ -1,12 +1,11 @@
 """Deformation graph weights and blending; the energy and its solvers."""
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from footlandmarks.core.geometry import rotation_about
 from footlandmarks.core.graph import build_graph, deform
-import scipy.sparse as sp
-
 from footlandmarks.core.nonrigid import NodewiseSolver, greedy_colouring
 
 
