@@ -58,11 +58,50 @@ def greedy_colouring(adjacency: sp.csr_matrix) -> np.ndarray:
     return colour
 
 
+def _horn_maps():
+    """Constant maps for Horn's quaternion form: A (9) -> N(A) (16), and q q^T (16) -> R(q) (9)."""
+    def n_of(S):                    # S = A^T: sums of source_a target_b
+        (xx, xy, xz), (yx, yy, yz), (zx, zy, zz) = S
+        return np.array([[xx + yy + zz, yz - zy, zx - xz, xy - yx],
+                         [yz - zy, xx - yy - zz, xy + yx, zx + xz],
+                         [zx - xz, xy + yx, -xx + yy - zz, yz + zy],
+                         [xy - yx, zx + xz, yz + zy, -xx - yy + zz]])
+
+    def r_of(q):
+        w, x, y, z = q
+        return np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+
+    n_map = np.array([n_of(np.eye(9)[i].reshape(3, 3).T).ravel() for i in range(9)])
+    e = np.eye(4)                   # R(q) is quadratic in q: its bilinear form, by polarisation
+    r_map = np.array([((r_of(e[i] + e[j]) - r_of(e[i] - e[j])) / 4.0).ravel()
+                      for i in range(4) for j in range(4)])
+    return n_map, r_map
+
+
+_N_OF_A, _R_OF_QQ = _horn_maps()
+
+
 def batched_rotation(A: np.ndarray) -> np.ndarray:
-    """argmax_R tr(R^T A) over SO(3) for each 3x3 in A (SVD with the det correction)."""
+    """argmax_R tr(R^T A) over SO(3) for each 3x3 in A.
+
+    Horn (1987): R's unit quaternion is the top eigenvector of a symmetric 4x4 matrix
+    linear in A. The same maximiser as the SVD with the det correction (``rotation_svd``,
+    tested against it), always a proper rotation, and one small eigh instead of an SVD,
+    a determinant and a fix-up: the sweep calls this ~1000 times per scan.
+    """
+    n = len(A)
+    N = (A.reshape(n, 9) @ _N_OF_A).reshape(n, 4, 4)
+    q = np.linalg.eigh(N)[1][:, :, 3]
+    return ((q[:, :, None] * q[:, None, :]).reshape(n, 16) @ _R_OF_QQ).reshape(n, 3, 3)
+
+
+def rotation_svd(A: np.ndarray) -> np.ndarray:
+    """The same as ``batched_rotation`` the textbook way: U diag(1, 1, det(U V^T)) V^T."""
     U, _, Vt = np.linalg.svd(A)
     R = U @ Vt
-    neg = np.linalg.det(R) < 0          # rare: only those pay for the correction
+    neg = np.linalg.det(R) < 0
     if neg.any():
         U[neg, :, 2] *= -1.0
         R[neg] = U[neg] @ Vt[neg]
@@ -82,11 +121,21 @@ def _split_by(key: np.ndarray, n: int, *arrays):
     return [tuple(a[order[bounds[c]:bounds[c + 1]]] for a in arrays) for c in range(n)]
 
 
-def _sum_matrix(owner: np.ndarray, vals: np.ndarray, n_rows: int) -> sp.csr_matrix:
-    """(n_rows, len(owner)) CSR matrix M with M[owner[p], p] = vals[p]: M @ X sums rows into owners."""
+def _sum_matrix(owner: np.ndarray, vals: np.ndarray, n_rows: int):
+    """(n_rows, len(owner)) matrix M with M[owner[p], p] = vals[p]: M @ X sums rows into owners.
+
+    Dense while small (a batch has ~6 nodes and ~1500 pairs: a dense product costs a tenth
+    of scipy's sparse one, whose call overhead dominates), sparse beyond."""
+    if n_rows * len(owner) <= DENSE_SUM_LIMIT:
+        M = np.zeros((n_rows, len(owner)))
+        M[owner, np.arange(len(owner))] = vals
+        return M
     order = np.argsort(owner, kind="stable")
     indptr = np.searchsorted(owner[order], np.arange(n_rows + 1))
     return sp.csr_matrix((vals[order], order, indptr), shape=(n_rows, len(owner)))
+
+
+DENSE_SUM_LIMIT = 1_000_000     # entries: 8 MB per batch at most
 
 
 @dataclass
@@ -96,31 +145,27 @@ class _Batch:
     Data pairs (node j, fitted point i, blend weight w_ij > 0): each point occurs at most
     once per batch (colouring). Smoothness pairs: j predicts neighbour k (``s*``) and j is
     predicted by k (``p*``). ``agg`` sums the rows [data | predictor | predicted] into
-    their owner nodes, with w_ij on the data rows and 1 on the others.
+    their owner nodes, with w_ij on the data rows and 1 on the others. Vectors y carry a
+    trailing 1 ([y, 1]): every sum the update needs is then one 3x4 block sum x [y, 1]^T.
     """
 
     J: np.ndarray        # node ids of the batch
     dl: np.ndarray       # data pairs: owner (index into J)
     vi: np.ndarray       #   fitted point index (unique within the batch)
-    wv: np.ndarray       #   blend weight w_ij
-    yd: np.ndarray       #   v_i - n_j
+    yd1: np.ndarray      #   [v_i - n_j, 1]
+    wv1: np.ndarray      #   w_ij [v_i, 1], for the update of v'_i
     sk: np.ndarray       # predictor pairs: neighbour id
-    se: np.ndarray       #   n_k - n_j
+    se1: np.ndarray      #   [n_k - n_j, 1]
     pk: np.ndarray       # predicted pairs: predictor id
-    pe: np.ndarray       #   n_j - n_k
-    agg: sp.csr_matrix   # (len(J), pairs)
-    s_sum: np.ndarray    # per node: sum of the predictor y (= n_k - n_j), (len(J), 3)
-    s_outer: np.ndarray  #   and of y y^T, (len(J), 3, 3)
-    c_sum: np.ndarray    #   sum of the predicted pairs' constant part -(n_j - n_k), (len(J), 3)
-    count: np.ndarray    #   number of smoothness pairs (weight 1 each), (len(J),)
+    pe1: np.ndarray      #   [n_j - n_k, 1]
+    agg: object          # (len(J), pairs) ndarray or CSR matrix
     nodes: np.ndarray    # the batch's node positions, (len(J), 3)
-    wv1: np.ndarray      # data pairs: w_ij [v_i, 1], (pairs, 4), for the update of v'_i
 
     def __post_init__(self):
         # fixed per batch, so made once: flat indices of the points' coordinates, and the
-        # pair buffer (predicted pairs have y = 0: their x y^T columns stay zero)
+        # pair buffer (predicted pairs have y = 0: only their last column is ever written)
         self.vi3 = (3 * self.vi[:, None] + np.arange(3)).ravel()
-        self.cols = np.zeros((len(self.vi) + len(self.sk) + len(self.pk), 12))
+        self.cols = np.zeros((len(self.vi) + len(self.sk) + len(self.pk), 3, 4))
 
 
 class NodewiseSolver:
@@ -168,12 +213,15 @@ class NodewiseSolver:
         adj.eliminate_zeros()
         self.colour = greedy_colouring(adj)
         n_colours = int(self.colour.max()) + 1
-        # per node, fixed sums over its smoothness pairs (then taken per batch)
+        # per node, fixed sums over its smoothness pairs: [sum y y^T | sum y + constant parts]
+        # of x [y, 1]^T, sum y and the pair count (weight 1 each)
         e, ej, ek = self.e, self.ej, self.ek
-        s_sum = _node_sum(ej, e, K)
-        s_outer = _node_sum(ej, (e[:, :, None] * e[:, None, :]).reshape(-1, 9), K).reshape(K, 3, 3)
-        c_sum = -_node_sum(ek, e, K)
-        count = (np.bincount(ej, minlength=K) + np.bincount(ek, minlength=K)).astype(float)
+        self.s_sum = _node_sum(ej, e, K)
+        const = np.zeros((K, 3, 4))
+        const[:, :, :3] = _node_sum(ej, (e[:, :, None] * e[:, None, :]).reshape(-1, 9), K).reshape(K, 3, 3)
+        const[:, :, 3] = self.s_sum - _node_sum(ek, e, K)
+        self.const = const.reshape(K, 12)
+        self.count = (np.bincount(ej, minlength=K) + np.bincount(ek, minlength=K)).astype(float)
         groups = [np.flatnonzero(self.colour == c) for c in range(n_colours)]
         local = np.zeros(K, dtype=np.int64)      # a node's place within its colour
         for J in groups:
@@ -183,19 +231,21 @@ class NodewiseSolver:
         pred = _split_by(self.colour[ej], n_colours, ej, ek, np.arange(len(ej)))
         pdd = _split_by(self.colour[ek], n_colours, ek, ej, np.arange(len(ek)))
         nodes = self.g.nodes
+
+        def one(v):
+            return np.hstack([v, np.ones((len(v), 1))])
+
         self.batches = []
         for c, J in enumerate(groups):
             f_node, vi, wv = data[c]
             dl = local[f_node]
             j_s, sk, es = pred[c]
             j_p, pk, ep = pdd[c]
-            sl, pl = local[j_s], local[j_p]
-            owner = np.r_[dl, sl, pl]
-            vals = np.r_[wv, np.ones(len(sl) + len(pl))]
+            owner = np.r_[dl, local[j_s], local[j_p]]
+            vals = np.r_[wv, np.ones(len(j_s) + len(j_p))]
             self.batches.append(_Batch(
-                J, dl, vi, wv, self.V[vi] - nodes[f_node], sk, e[es], pk, e[ep],
-                _sum_matrix(owner, vals, len(J)), s_sum[J], s_outer[J], c_sum[J], count[J],
-                nodes[J], wv[:, None] * np.hstack([self.V[vi], np.ones((len(vi), 1))])))
+                J, dl, vi, one(self.V[vi] - nodes[f_node]), wv[:, None] * one(self.V[vi]),
+                sk, one(e[es]), pk, one(e[ep]), _sum_matrix(owner, vals, len(J)), nodes[J]))
 
     # ------------------------------------------------------------------ energy
     def blended_rotations(self, R: np.ndarray) -> np.ndarray:
@@ -220,69 +270,83 @@ class NodewiseSolver:
 
     # ------------------------------------------------------------------ node-wise closed form
     def data_moments(self, rho, alpha):
-        """Per node, over its data pairs with weights alpha rho_i w_ij^2 and y = v_i - n_j:
-        (sum of weights, sum of weight y, sum of weight y y^T), and alpha rho per point.
-        Fixed during a sweep."""
+        """Per node j, over its data pairs with weights alpha rho_i w_ij^2 and y = v_i - n_j:
+        sum of weight [y, 1][y, 1]^T (K, 4, 4), and alpha rho per point. Fixed during a sweep."""
         nodes = self.g.nodes
         m = self.W2t @ np.hstack([rho[:, None], rho[:, None] * self.V, rho[:, None] * self.vv])
         m *= alpha
         a0, pv, pvv = m[:, 0], m[:, 1:4], m[:, 4:13].reshape(-1, 3, 3)
         a1 = pv - a0[:, None] * nodes
-        a2 = (pvv - pv[:, :, None] * nodes[:, None, :] - nodes[:, :, None] * pv[:, None, :]
-              + a0[:, None, None] * nodes[:, :, None] * nodes[:, None, :])
-        return a0, a1, a2, alpha * rho
+        mom = np.empty((len(a0), 4, 4))
+        mom[:, :3, :3] = (pvv - pv[:, :, None] * nodes[:, None, :] - nodes[:, :, None] * pv[:, None, :]
+                          + a0[:, None, None] * nodes[:, :, None] * nodes[:, None, :])
+        mom[:, :3, 3] = mom[:, 3, :3] = a1
+        mom[:, 3, 3] = a0
+        return mom, alpha * rho
 
-    def _solve_batch(self, b: _Batch, R, T, Vd, c, rho, alpha, moments):
+    def _sweep_tables(self, rho, alpha):
+        """What every batch of one sweep gathers per node, in one row: data moments (16),
+        smoothness constants (12), mean y (3), 1 / total weight (1); and alpha rho per point."""
+        mom, arho = self.data_moments(rho, alpha)
+        K = len(mom)
+        wsum = mom[:, 3, 3] + self.count
+        mu_y = (mom[:, :3, 3] + self.s_sum) / wsum[:, None]
+        return np.hstack([mom.reshape(K, 16), self.const, mu_y, 1.0 / wsum[:, None]]), arho
+
+    def _solve_batch(self, b: _Batch, G, Vd, c, arho, table):
         """Exact minimiser of E over (R_j, T_j) for every node j of one batch.
 
-        Node j's terms, as weighted pairs (y -> x) of min sum wt |R y + T - x|^2:
+        G (K, 3, 4) holds [R_j | T_j]. Node j's terms, as weighted pairs (y -> x) of
+        min sum wt |R y + T - x|^2:
           data:      wt = alpha rho_i w_ij^2, y = v_i - n_j,
                      x = (c_i - v'_i) / w_ij + R_j y + T_j   (v'_i with j's current part);
           predictor: wt = 1, y = n_k - n_j, x = n_k - n_j + T_k;
           predicted: wt = 1, y = 0, x = R_k (n_j - n_k) - (n_j - n_k) + T_k.
-        With q_i = alpha rho_i (c_i - v'_i) the data sums are
-          sum wt x     = sum_i w_ij q_i + R_j a1 + T_j a0,
-          sum wt x y^T = sum_i w_ij q_i (v_i - n_j)^T + R_j a2 + T_j a1^T,
-        (a0, a1, a2 from ``data_moments``), so a batch touches each of its pairs once.
+        With q_i = alpha rho_i (c_i - v'_i) the data part of sum wt x [y, 1]^T is
+          sum_i w_ij q_i [v_i - n_j, 1]^T + [R_j | T_j] (data moments of ``data_moments``),
+        so a batch touches each of its pairs once.
         """
         J, vi, take = b.J, b.vi, np.take        # np.take: several times faster than fancy indexing
-        a0, a1, a2 = (take(m, J, axis=0) for m in moments[:3])
-        RJ, TJ, nJ = take(R, J, axis=0), take(T, J, axis=0), b.nodes
-        q = take(moments[3], vi)[:, None] * (take(c, vi, axis=0) - take(Vd, vi, axis=0))
+        p = take(table, J, axis=0)
+        mom, const = p[:, :16].reshape(-1, 4, 4), p[:, 16:28].reshape(-1, 3, 4)
+        mu_y, inv_w = p[:, 28:31], p[:, 31:]
+        GJ = take(G, J, axis=0)
+        q = take(arho, vi)[:, None] * (take(c, vi, axis=0) - take(Vd, vi, axis=0))
         nd, ns = len(vi), len(b.sk)
         cols = b.cols
-        cols[:nd, :3] = q
-        np.multiply(q[:, :, None], b.yd[:, None, :], out=cols[:nd, 3:].reshape(nd, 3, 3))
-        Tk = take(T, b.sk, axis=0)
-        cols[nd:nd + ns, :3] = Tk
-        np.multiply(Tk[:, :, None], b.se[:, None, :], out=cols[nd:nd + ns, 3:].reshape(ns, 3, 3))
-        cols[nd + ns:, :3] = take(T, b.pk, axis=0) + np.einsum("pab,pb->pa", take(R, b.pk, axis=0), b.pe)
-        s = b.agg @ cols
-        Wsum = a0 + b.count
-        Sy = a1 + b.s_sum
-        Sx = s[:, :3] + np.einsum("jab,jb->ja", RJ, a1) + TJ * a0[:, None] + b.s_sum + b.c_sum
-        Sxy = s[:, 3:].reshape(-1, 3, 3) + RJ @ a2 + TJ[:, :, None] * a1[:, None, :] + b.s_outer
-        mu_y = Sy / Wsum[:, None]
-        mu_x = Sx / Wsum[:, None]
-        A = Sxy - Wsum[:, None, None] * mu_x[:, :, None] * mu_y[:, None, :]
-        Rn = batched_rotation(A)
-        Tn = mu_x - np.einsum("jab,jb->ja", Rn, mu_y)
+        np.multiply(q[:, :, None], b.yd1[:, None, :], out=cols[:nd])
+        Tk = take(G[:, :, 3], b.sk, axis=0)
+        np.multiply(Tk[:, :, None], b.se1[:, None, :], out=cols[nd:nd + ns])
+        cols[nd + ns:, :, 3] = np.einsum("pab,pb->pa", take(G, b.pk, axis=0), b.pe1)
+        S = (b.agg @ cols.reshape(-1, 12)).reshape(-1, 3, 4)
+        S += GJ @ mom
+        S += const
+        Sx = S[:, :, 3]
+        A = S[:, :, :3] - Sx[:, :, None] * mu_y[:, None, :]
+        Gn = np.empty_like(GJ)
+        Rn = Gn[:, :, :3] = batched_rotation(A)
+        Gn[:, :, 3] = Sx * inv_w - np.einsum("jab,jb->ja", Rn, mu_y)
         # v'_i moves by w_ij (dR_j v_i + dtau_j), dtau_j = dT_j - dR_j n_j
-        dR = Rn - RJ
-        dtau = (Tn - TJ) - np.einsum("jab,jb->ja", dR, nJ)
-        step = np.concatenate([dR, dtau[:, :, None]], axis=2)          # (len(J), 3, 4)
+        step = Gn - GJ
+        step[:, :, 3] -= np.einsum("jab,jb->ja", step[:, :, :3], b.nodes)
         dV = np.einsum("pab,pb->pa", take(step, b.dl, axis=0), b.wv1)
         Vd.reshape(-1)[b.vi3] += dV.ravel()
-        R[J] = Rn
-        T[J] = Tn
+        G[J] = Gn
 
-    def sweep(self, R, T, Vd, c, rho, alpha):
-        """One Gauss-Seidel sweep over all nodes, batch by batch. Updates R, T, Vd in place."""
+    def sweep(self, R, T, Vd, c, rho, alpha, after_batch=None):
+        """One Gauss-Seidel sweep over all nodes, batch by batch. Updates R, T, Vd in place.
+
+        after_batch: optional callable(R, T) after each batch (R, T then current; slower)."""
         if not Vd.flags.c_contiguous:
             raise ValueError("sweep updates Vd in place: it must be C-contiguous")
-        moments = self.data_moments(rho, alpha)
+        table, arho = self._sweep_tables(rho, alpha)
+        G = np.concatenate([R, T[:, :, None]], axis=2)
         for b in self.batches:
-            self._solve_batch(b, R, T, Vd, c, rho, alpha, moments)
+            self._solve_batch(b, G, Vd, c, arho, table)
+            if after_batch is not None:
+                R[:], T[:] = G[:, :, :3], G[:, :, 3]
+                after_batch(R, T)
+        R[:], T[:] = G[:, :, :3], G[:, :, 3]
 
     def solve_node(self, j: int, R, T, Vd, c, rho, alpha):
         """The exact update of node j alone, from its pairs' targets as the method states it
@@ -302,7 +366,7 @@ class NodewiseSolver:
         wt = np.r_[alpha * rho[vi] * w * w, np.ones(len(nb) + len(pr))]
         mu_y, mu_x = wt @ y / wt.sum(), wt @ x / wt.sum()
         A = ((x - mu_x) * wt[:, None]).T @ (y - mu_y)
-        Rn = batched_rotation(A[None])[0]
+        Rn = rotation_svd(A[None])[0]          # the textbook rotation: an independent check
         Tn = mu_x - Rn @ mu_y
         Vd[vi] += w[:, None] * ((yd @ Rn.T + Tn) - (yd @ R[j].T + T[j]))
         R[j], T[j] = Rn, Tn

@@ -80,7 +80,7 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
         for _ in range(stage.iterations):
             RW = solver.blended_rotations(R)
             Nd = blended_normals(Ns, RW) if Ns is not None else None
-            tree_d = cKDTree(Vd) if (stage.matching.reverse > 0 or stage.matching.robust) else None
+            tree_d = cKDTree(Vd, balanced_tree=False) if (stage.matching.reverse > 0 or stage.matching.robust) else None
             c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d)
             before = Vd.copy()
             if stage.translation_solves:

@@ -146,7 +146,7 @@ def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9,
     tree_x: a cKDTree of X if at hand (a scan's tree is the costly one).
     """
     d1, _ = (tree_x or cKDTree(X)).query(TY)
-    d2, _ = cKDTree(TY).query(X)
+    d2, _ = cKDTree(TY, balanced_tree=False).query(X)
     return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
 
 
@@ -342,7 +342,7 @@ def symmetric_pairs(X: np.ndarray, Y: np.ndarray, TY: np.ndarray, trim: float,
     """
     tree_x = tree_x or cKDTree(X)
     d1, j = tree_x.query(TY)
-    d2, i = cKDTree(TY).query(X)
+    d2, i = cKDTree(TY, balanced_tree=False).query(X)
     k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
     src = np.vstack([Y[k1], Y[i[k2]]])
     dst = np.vstack([X[j[k1]], X[k2]])

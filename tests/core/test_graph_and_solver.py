@@ -6,7 +6,7 @@ from scipy.spatial import cKDTree
 
 from footlandmarks.core.geometry import rotation_about
 from footlandmarks.core.graph import build_graph, deform
-from footlandmarks.core.nonrigid import NodewiseSolver, greedy_colouring
+from footlandmarks.core.nonrigid import NodewiseSolver, batched_rotation, greedy_colouring, rotation_svd
 
 
 @pytest.fixture(scope="module")
@@ -78,15 +78,28 @@ def _problem(setup, seed=2):
 def test_each_batch_update_never_raises_the_energy(setup):
     sol, R, T, Vd, c, rho = _problem(setup)
     alpha = 2000.0
-    e = sol.energy(R, T, c, rho, alpha, Vd)[0]
+    energies = [sol.energy(R, T, c, rho, alpha, Vd)[0]]
     for _ in range(2):
-        moments = sol.data_moments(rho, alpha)
-        for b in sol.batches:
-            sol._solve_batch(b, R, T, Vd, c, rho, alpha, moments)
-            e_new = sol.energy(R, T, c, rho, alpha)[0]
-            assert e_new <= e * (1 + 1e-10)
-            e = e_new
+        sol.sweep(R, T, Vd, c, rho, alpha,
+                  after_batch=lambda R, T: energies.append(sol.energy(R, T, c, rho, alpha)[0]))
+    assert len(energies) == 2 * len(sol.batches) + 1
+    assert all(b <= a * (1 + 1e-10) for a, b in zip(energies, energies[1:]))
+    assert energies[-1] < 0.9 * energies[0]                  # and they do lower it
     assert np.allclose(Vd, sol.deformed(R, T), atol=1e-12)   # incremental update is exact
+
+
+def test_quaternion_rotation_equals_the_svd_one():
+    """Horn's eigenvector form gives the same maximiser of tr(R^T A) as the SVD, reflections
+    included (det A < 0), and always a proper rotation."""
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(500, 3, 3))
+    A[:50] = np.array([rotation_about(rng.normal(size=3), 2.0) for _ in range(50)]) * 3.0 \
+        + rng.normal(scale=1e-3, size=(50, 3, 3))             # near rotations, the usual case
+    R = batched_rotation(A)
+    assert np.abs(R - rotation_svd(A)).max() < 1e-9
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert (np.linalg.det(A) < 0).sum() > 100                  # the det-corrected case is covered
 
 
 def test_single_node_update_is_the_exact_minimiser(setup):
