@@ -6,10 +6,22 @@ Each column is scaled by its smallest distance before the exponential, so a
 tiny sigma (noise-free data near convergence) neither underflows to 0/0 nor
 loses the nearest match. The M x N kernel is float32: it halves the cost, and
 every sum over it is taken in float64.
+
+No entry is ever a denormal float32 (below 1.2e-38): x86 handles those in
+microcode, 10-20x slower per operation, and as sigma shrinks a few percent of
+the kernel fell there, which made the rigid stage's E-steps 2x slower. So the
+exponent is floored at EXP_FLOOR (a weight of 4e-18 against the nearest
+component's 1), and a column whose largest posterior would be below 1e-12 (a
+scan point far from every template point, taken by the outlier term) is set to
+zero instead of scaled into the denormals; products with coordinates then stay
+normal too. Either changes a posterior by less than 1e-12.
 """
 from __future__ import annotations
 
 import numpy as np
+
+EXP_FLOOR = np.float32(-40.0)
+_TINY_SCALE = 1e-12
 
 
 def sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -30,11 +42,14 @@ def posterior(TY: np.ndarray, X32: np.ndarray, sigma2: float, w: float):
     dmin = P.min(axis=0).astype(np.float64)
     P -= dmin.astype(np.float32)[None, :]
     P *= np.float32(-0.5 / sigma2)
+    np.maximum(P, EXP_FLOOR, out=P)
     np.exp(P, out=P)
     log_c = (D / 2.0) * np.log(2.0 * np.pi * sigma2) + np.log(w / (1.0 - w) * M / N) if w > 0 else -np.inf
     # den_n = sum_m exp(-(d - dmin)/2s2) + c exp(dmin / 2 s2)   (everything times exp(dmin/2s2))
     shifted_c = np.exp(np.minimum(log_c + dmin / (2.0 * sigma2), 700.0)) if w > 0 else 0.0
     den = P.sum(axis=0, dtype=np.float64) + shifted_c
-    P *= (1.0 / den).astype(np.float32)
+    scale = 1.0 / den
+    scale[scale < _TINY_SCALE] = 0.0
+    P *= scale.astype(np.float32)
     nll = float(np.sum(dmin / (2.0 * sigma2) - np.log(den)) / N + D / 2.0 * np.log(sigma2))
     return P, nll

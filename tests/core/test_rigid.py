@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from footlandmarks.core.geometry import Similarity, rotation_about
+from footlandmarks.core.gmm import posterior
 from footlandmarks.core.rigid import (cpd_affine, cpd_rigid, icp_scaled, multi_start_cpd,
                                       weighted_similarity)
 
@@ -82,3 +83,20 @@ def test_multi_start_handles_any_rotation(template_2k):
         assert err < 0.006, f"start selection failed for a {angle:.1f} rad rotation"
         polished, _, _ = icp_scaled(X, V, fit.transform, max_iter=50)
         assert np.linalg.norm(polished.apply(V) - X, axis=1).mean() < 1e-6
+
+
+def test_posterior_has_no_denormals_and_keeps_its_sums():
+    """The E-step never leaves subnormal float32 entries (they make every later operation on
+    the kernel 10-20x slower), and the posterior still sums to at most 1 per target point,
+    near 1 where the target point is close to the mixture."""
+    rng = np.random.default_rng(0)
+    Y = rng.normal(size=(150, 3))
+    X = np.vstack([Y[:100] + rng.normal(scale=0.001, size=(100, 3)),
+                   rng.normal(size=(50, 3)) * 30.0])          # a third far outliers
+    for sigma2 in (1e-2, 1e-3, 1e-5):
+        P, nll = posterior(Y, X.astype(np.float32), sigma2, 0.1)
+        assert np.isfinite(nll)
+        tiny = np.finfo(np.float32).tiny
+        assert not np.any((P > 0) & (P < tiny))
+        col = P.sum(axis=0, dtype=np.float64)
+        assert np.all(col <= 1.0 + 1e-5) and np.all(col[:100] > 0.5)
