@@ -37,6 +37,8 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
 METHODS = ("graph", "icp", "cpd")
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
+SIDE_TRUST = 0.85                     # a point-cloud normal takes the template's side only where
+                                      # the two lines agree this well (TargetSurface.orient_like)
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
                                       # this many scan spacings is past the scan's edge (_diagnostics)
 
@@ -161,7 +163,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
             affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
-        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings)
+        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings, one_sided)
         timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
         energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
     elif method == "cpd":
@@ -283,7 +285,7 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None):
     return aff.apply(Vw), aff.apply(Lw), A4
 
 
-def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings):
+def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False):
     """Build the deformation graph on the (aligned) template and fit it; returns the moved
     template, moved landmarks, the fitted points and the fit trace."""
     t = time.perf_counter()
@@ -299,7 +301,8 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
     if Fw is not None:
         N = vertex_normals(Y, Fw)
         if opts.robust:
-            target.orient_like(Y, N)
+            # a one-sided scan needs every side (sole against top); a whole one only the sure ones
+            target.orient_like(Y, N, trust=0.0 if one_sided else SIDE_TRUST)
     else:
         N = point_cloud_normals(Y)
         target.oriented = False          # unsigned template normals: the facing test ignores sign

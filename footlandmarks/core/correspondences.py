@@ -37,6 +37,8 @@ class TargetSurface:
     spacing: float          # median distance to the nearest other point
     pull: np.ndarray | None = None   # indices of the scan points that pull the template
                                      # (reverse pairs); None = all
+    sided: np.ndarray | None = None  # per point: its normal's side is known (None: all or none,
+                                     # as ``oriented`` says)
 
     def __post_init__(self):
         if self.pull is None:
@@ -61,19 +63,28 @@ class TargetSurface:
             pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))
         return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])), pull)
 
-    def orient_like(self, P: np.ndarray, N: np.ndarray) -> None:
+    def orient_like(self, P: np.ndarray, N: np.ndarray, trust: float = 0.0) -> None:
         """Give point-cloud normals a side: that of the nearest of the aligned template's normals.
 
         After the rigid stage the template lies over the scan, so its outward
         normals tell the scan's; the facing test can then tell the sole from
         the top of the foot, which unsigned normals cannot.
+
+        trust: a point keeps the side only where the template's normal is within
+        acos(trust) of its own line (|cos| >= trust); elsewhere the facing test ignores
+        the side. Where the aligned template is still off (toes, heel end) its nearest
+        normal can face the other way: on 20 decimated scans given as bare vertices,
+        3-14 % of the sides came out wrong, at |cos| around 0.6-0.75 against 0.97 for
+        the right ones (docs/method-notes.md, "Point clouds against meshes").
         """
         if self.oriented:
             return
-        _, i = cKDTree(P).query(self.points)
-        flip = np.einsum("ij,ij->i", self.normals, N[i]) < 0
-        self.normals[flip] *= -1
+        _, i = cKDTree(P, balanced_tree=False).query(self.points)
+        cos = np.einsum("ij,ij->i", self.normals, N[i])
+        self.normals[cos < 0] *= -1
         self.oriented = True
+        if trust > 0.0:
+            self.sided = np.abs(cos) >= trust
 
 
 @dataclass
@@ -113,7 +124,8 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
         nu = max(m.nu_factor * float(np.median(rev[0])), 1.5 * target.spacing)
         rho *= np.exp(-(d * d) / (2.0 * nu * nu))
         if Nd is not None:
-            rho[_facing_cos(Nd, target.normals[j], target.oriented) < np.cos(np.radians(m.max_angle_deg))] = 0.0
+            sided = target.oriented if target.sided is None else target.sided[j]
+            rho[_facing_cos(Nd, target.normals[j], sided) < np.cos(np.radians(m.max_angle_deg))] = 0.0
     c = _to_plane(Vd, x, target.normals[j], m.tangential)
     if m.reverse > 0:
         c, rho = _add_reverse(Vd, Nd, c, rho, target, m, rev, nu)
@@ -121,7 +133,11 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
 
 
 def _facing_cos(a, b, oriented):
+    """cos of the angle between the normals; |cos| where the side is unknown (oriented False,
+    or False for that pair in a per-pair array)."""
     cos = np.einsum("ij,ij->i", a, b)
+    if isinstance(oriented, np.ndarray):
+        return np.where(oriented, cos, np.abs(cos))
     return cos if oriented else np.abs(cos)
 
 

@@ -109,6 +109,19 @@ def test_any_pose_and_scale(template_2k, standard_dir):
     assert landmark_error(r.landmarks, moved, 1000.0 / 37.0)[0] < 10.0
 
 
+def test_a_mesh_given_as_bare_vertices_scores_like_the_mesh(template_5k, standard_dir):
+    """A scan exported without its faces: the point-cloud normals take their side from the
+    template only where the two agree well. Trusting every side, this case scored 4.3 mm
+    as vertices against 2.3 as a mesh (the aligned template's toes faced the other way)."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_010")
+    mesh = landmark_error(predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+                          .landmarks, truth["landmarks"], 1000.0)[0]
+    verts = landmark_error(predict_landmarks(V, lm, m.vertices, template_faces=F).landmarks,
+                           truth["landmarks"], 1000.0)[0]
+    assert mesh < 3.0 and verts < mesh + 0.5
+
+
 def sole_only(standard_dir, cid, template_landmarks, thickness=0.03, mirror=False):
     """The bottom 3 cm of a footbench case along the foot's own up direction (a plantar scan)."""
     from footlandmarks.core.rigid import weighted_similarity
