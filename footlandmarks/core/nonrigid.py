@@ -121,6 +121,9 @@ def _split_by(key: np.ndarray, n: int, *arrays):
     return [tuple(a[order[bounds[c]:bounds[c + 1]]] for a in arrays) for c in range(n)]
 
 
+DENSE_SUM_LIMIT = 200_000       # entries of a dense per-batch sum matrix (1.6 MB); sparse above
+
+
 def _sum_matrix(owner: np.ndarray, vals: np.ndarray, n_rows: int):
     """(n_rows, len(owner)) matrix M with M[owner[p], p] = vals[p]: M @ X sums rows into owners.
 
@@ -133,9 +136,6 @@ def _sum_matrix(owner: np.ndarray, vals: np.ndarray, n_rows: int):
     order = np.argsort(owner, kind="stable")
     indptr = np.searchsorted(owner[order], np.arange(n_rows + 1))
     return sp.csr_matrix((vals[order], order, indptr), shape=(n_rows, len(owner)))
-
-
-DENSE_SUM_LIMIT = 1_000_000     # entries: 8 MB per batch at most
 
 
 @dataclass

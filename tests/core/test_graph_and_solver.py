@@ -6,6 +6,7 @@ from scipy.spatial import cKDTree
 
 from footlandmarks.core.geometry import rotation_about
 from footlandmarks.core.graph import build_graph, deform
+from footlandmarks.core import nonrigid
 from footlandmarks.core.nonrigid import NodewiseSolver, batched_rotation, greedy_colouring, rotation_svd
 
 
@@ -117,9 +118,13 @@ def test_single_node_update_is_the_exact_minimiser(setup):
         assert sol.energy(R2, T2, c, rho, alpha)[0] >= e0 - 1e-12
 
 
-def test_coloured_sweep_equals_sequential_node_by_node(setup):
-    """The batched moment-form sweep equals the paper's node loop, from any state."""
+@pytest.mark.parametrize("dense_limit", [nonrigid.DENSE_SUM_LIMIT, 0])
+def test_coloured_sweep_equals_sequential_node_by_node(setup, monkeypatch, dense_limit):
+    """The batched moment-form sweep equals the paper's node loop, from any state, with the
+    per-batch sums dense (small batches) or sparse (large ones)."""
+    monkeypatch.setattr(nonrigid, "DENSE_SUM_LIMIT", dense_limit)
     sol, R, T, Vd, c, rho = _problem(setup)
+    assert isinstance(sol.batches[0].agg, np.ndarray) == (dense_limit > 0)
     rng = np.random.default_rng(7)
     R = np.array([rotation_about(rng.normal(size=3), 0.2) for _ in range(len(R))])
     T = rng.normal(scale=0.01, size=T.shape)
