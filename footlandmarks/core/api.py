@@ -25,7 +25,7 @@ from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
 from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
-                       point_cloud_normals, subsample, vertex_normals)
+                       point_cloud_normals, spatial_order, subsample, vertex_normals)
 from .graph import build_graph, deform
 from .measurements import foot_measurements
 from .options import Options
@@ -310,6 +310,13 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
     coarse = None
     if opts.coarse_stages and len(fit_idx) > opts.coarse_points:
         coarse = even_subsample(Y[fit_idx], opts.coarse_points, rng)
+    # the same fit points, put in Z-order: their k-d queries (every ICP iteration) run faster
+    order = spatial_order(Y[fit_idx])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    fit_idx = fit_idx[order]
+    if coarse is not None:
+        coarse = np.sort(rank[coarse])
     R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts, coarse), tol=opts.tol,
                              progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
     Yd = deform(Y, graph.blend(Y), graph.nodes, R, Tn)

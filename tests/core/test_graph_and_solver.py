@@ -4,9 +4,9 @@ import pytest
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from footlandmarks.core.geometry import rotation_about
-from footlandmarks.core.graph import build_graph, deform
 from footlandmarks.core import nonrigid
+from footlandmarks.core.geometry import rotation_about, spatial_order
+from footlandmarks.core.graph import build_graph, deform
 from footlandmarks.core.nonrigid import NodewiseSolver, batched_rotation, greedy_colouring, rotation_svd
 
 
@@ -193,3 +193,14 @@ def test_hybrid_reaches_lower_energy_than_nodewise_in_same_iterations(setup):
         Vd = sol.solve_translations(R, T, c, rho, 20.0)
         sol.sweep(R, T, Vd, c, rho, 20.0)
     assert sol.energy(R, T, c, rho, 20.0)[0] <= sol.energy(Ra, Ta, c, rho, 20.0)[0]
+
+
+def test_spatial_order_is_a_permutation_that_keeps_neighbours_together():
+    rng = np.random.default_rng(4)
+    X = rng.random((4000, 3))
+    order = spatial_order(X)
+    assert np.array_equal(np.sort(order), np.arange(len(X)))
+    step = np.linalg.norm(np.diff(X[order], axis=0), axis=1)
+    assert np.median(step) < 0.25 * np.median(np.linalg.norm(np.diff(X, axis=0), axis=1))
+    assert np.array_equal(spatial_order(np.ones((5, 3))), np.arange(5))     # all equal: no 0 / 0
+    assert len(spatial_order(np.zeros((0, 3)))) == 0
