@@ -119,23 +119,28 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
     lo, hi = extent / 1000.0, extent
     order = rng.permutation(n)
     Xp = X[order]
-    best = None
-    for _ in range(20):
-        h = np.sqrt(lo * hi)
+
+    def cell_keys(h):
         cell = np.floor((Xp - lo_c) / h).astype(np.int64)
         dims = cell.max(axis=0) + 1
-        keys = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-        _, first = np.unique(keys, return_index=True)
-        if len(first) > k:
+        return (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+
+    # the bisection only counts occupied cells (a plain sort); which point represents each
+    # cell (a stable argsort, twice the cost) is found once, for the cell size kept
+    best, best_count = None, 0
+    for _ in range(20):
+        h = np.sqrt(lo * hi)
+        keys = np.sort(cell_keys(h))
+        count = int(np.count_nonzero(np.diff(keys))) + 1
+        if count > k:
             lo = h
         else:
-            hi = h
-            best = first
-        if best is not None and abs(len(best) - k) <= 0.05 * k:
+            hi = best = h
+            best_count = count
+        if best is not None and abs(best_count - k) <= 0.05 * k:
             break
-    if best is None:
-        best = first
-    return np.sort(order[best])
+    _, first = np.unique(cell_keys(h if best is None else best), return_index=True)
+    return np.sort(order[first])
 
 
 def subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
