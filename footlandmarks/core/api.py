@@ -37,6 +37,9 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
 METHODS = ("graph", "icp", "cpd")
 SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
+POLISH_SCAN_POINTS = 8000             # scan points pairing scan -> template in the ICP polishes and
+                                      # side scores: a uniform subset of a denser scan (a 30k-point
+                                      # scan then costs about what a 5k one does)
 SIDE_TRUST = 0.85                     # a point-cloud normal takes the template's side only where
                                       # the two lines agree this well (TargetSurface.orient_like)
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
@@ -224,6 +227,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     sides = _sides(opts)
     fits = {}
     tree_x = cKDTree(Xn)             # built once: a real scan's tree costs more than the fits using it
+    Xr = _polish_subset(Xn, rng)
     for mirrored in sides:
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
@@ -240,9 +244,10 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
         votes = [rig.cpd.objective / 0.3]
         if len(sides) == 2:
             Y = T.apply(Vp)
-            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6, tree_x=tree_x)
-            votes += [symmetric_fit_score(Y, Xn, tree_x=tree_x) / 0.006,
-                      symmetric_fit_score(A.apply(Y), Xn, tree_x=tree_x) / 0.005]
+            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6, tree_x=tree_x,
+                                     X_rev=Xr)
+            votes += [symmetric_fit_score(Y, Xn, tree_x=tree_x, X_rev=Xr) / 0.006,
+                      symmetric_fit_score(A.apply(Y), Xn, tree_x=tree_x, X_rev=Xr) / 0.005]
         fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2)
     if len(fits) == 2:
         gap = float(np.sum(fits[True][0] - fits[False][0]))     # > 0: the mirror fits worse
@@ -251,6 +256,13 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
         mirrored, margin = sides[0], float("nan")
     _, T, sigma2 = fits[mirrored]
     return T, mirrored, margin, sigma2
+
+
+def _polish_subset(X, rng):
+    """The scan points that pair scan -> template in the polishes: all, or for a scan denser
+    than POLISH_SCAN_POINTS a uniform random subset of that many (drawn only then, so the
+    random streams of ordinary scans stay as they were)."""
+    return X if len(X) <= POLISH_SCAN_POINTS else X[subsample(len(X), POLISH_SCAN_POINTS, rng)]
 
 
 def _sides(opts: Options) -> tuple:
@@ -279,7 +291,8 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None):
         si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
         aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
-    aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x)
+    aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x,
+                               X_rev=_polish_subset(Xw, rng))
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
     return aff.apply(Vw), aff.apply(Lw), A4

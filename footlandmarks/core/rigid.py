@@ -139,14 +139,16 @@ class RigidFit:
 
 
 def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9,
-                        tree_x: cKDTree | None = None) -> float:
+                        tree_x: cKDTree | None = None, X_rev: np.ndarray | None = None) -> float:
     """Mean of the best `trim` fraction of closest-point distances, both directions.
 
     Trimming keeps outliers and partial overlap from deciding which start wins.
     tree_x: a cKDTree of X if at hand (a scan's tree is the costly one).
+    X_rev: the scan points that measure the direction scan -> TY (default all of X; a
+    uniform subset of a dense scan says the same for less).
     """
     d1, _ = (tree_x or cKDTree(X)).query(TY)
-    d2, _ = cKDTree(TY, balanced_tree=False).query(X)
+    d2, _ = cKDTree(TY, balanced_tree=False).query(X if X_rev is None else X_rev)
     return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
 
 
@@ -309,19 +311,21 @@ def _nearest_rotation(A):
 
 
 def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: int = 10,
-                         trim: float = 0.9, tol: float = 1e-7, tree_x: cKDTree | None = None) -> Affine:
+                         trim: float = 0.9, tol: float = 1e-7, tree_x: cKDTree | None = None,
+                         X_rev: np.ndarray | None = None) -> Affine:
     """Polish an affine map of Y onto X with closest points taken both ways.
 
     Each iteration pairs every y with its closest x and every x with its
     closest y (the worst 1 - trim of each kept out) and solves the linear
     least squares for (A, t). Pairs from both sides keep it from shrinking
     onto part of the target, and it is exact when X equals the mapped Y.
+    X_rev: the scan points paired in the direction X -> Y (default all of X).
     """
     tree_x = tree_x or cKDTree(X)
     A = init
     prev = np.inf
     for _ in range(max_iter):
-        src, dst, err = symmetric_pairs(X, Y, A.apply(Y), trim, tree_x)
+        src, dst, err = symmetric_pairs(X, Y, A.apply(Y), trim, tree_x, X_rev)
         H = np.hstack([src, np.ones((len(src), 1))])
         sol, *_ = np.linalg.lstsq(H, dst, rcond=None)
         A = Affine(sol[:3].T, sol[3])
@@ -332,18 +336,20 @@ def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: i
 
 
 def symmetric_pairs(X: np.ndarray, Y: np.ndarray, TY: np.ndarray, trim: float,
-                    tree_x: cKDTree | None = None):
+                    tree_x: cKDTree | None = None, X_rev: np.ndarray | None = None):
     """Closest-point pairs both ways between X and the moved points TY (= map(Y)).
 
     Every moved y is paired with its closest x and every x with its closest
     moved y; the worst 1 - trim of each direction are left out. Returns
     (source points in Y's frame, their partners in X, mean kept distance of the
-    two directions summed), ready for a least-squares map Y -> X.
+    two directions summed), ready for a least-squares map Y -> X. X_rev: the points of X
+    paired in the direction X -> TY (default all of X).
     """
     tree_x = tree_x or cKDTree(X)
+    Xr = X if X_rev is None else X_rev
     d1, j = tree_x.query(TY)
-    d2, i = cKDTree(TY, balanced_tree=False).query(X)
+    d2, i = cKDTree(TY, balanced_tree=False).query(Xr)
     k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
     src = np.vstack([Y[k1], Y[i[k2]]])
-    dst = np.vstack([X[j[k1]], X[k2]])
+    dst = np.vstack([X[j[k1]], Xr[k2]])
     return src, dst, float(np.mean(d1[k1]) + np.mean(d2[k2]))

@@ -130,3 +130,21 @@ def test_progress_advances_through_the_stages(template_2k, standard_dir):
     for name in ("rigid alignment", "affine alignment", "deformation graph", "non-rigid fit", "done"):
         assert name in stages
     assert stages.count("non-rigid fit") >= 3                # it advances during the long part
+
+
+def test_dense_scans_pair_a_uniform_subset_in_the_polishes():
+    """Scan -> template pairs in the ICP polishes use at most POLISH_SCAN_POINTS scan points;
+    an ordinary scan keeps all of them and leaves the random stream untouched (so its
+    results do not depend on the cap)."""
+    from footlandmarks.core import api
+    X = np.random.default_rng(0).normal(size=(api.POLISH_SCAN_POINTS, 3))
+    rng = np.random.default_rng(1)
+    assert api._polish_subset(X, rng) is X
+    assert rng.random() == np.random.default_rng(1).random()
+    dense = np.vstack([X, X + 1.0])
+    sub = api._polish_subset(dense, np.random.default_rng(2))
+    assert len(sub) == api.POLISH_SCAN_POINTS
+    first, second = set(map(tuple, X)), set(map(tuple, X + 1.0))
+    rows = list(map(tuple, sub))
+    assert len(set(rows)) == len(rows) and all(r in first or r in second for r in rows)
+    assert 0.4 < np.mean([r in second for r in rows]) < 0.6       # uniform: both halves alike
