@@ -227,7 +227,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     sides = _sides(opts)
     fits = {}
     tree_x = cKDTree(Xn)             # built once: a real scan's tree costs more than the fits using it
-    Xr = _polish_subset(Xn, rng)
+    Xr = _polish_subset(Xn, rng) if method != "icp" else None   # the baseline draws its own
     for mirrored in sides:
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
