@@ -28,12 +28,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_SUITE = os.path.join(HERE, "..", "..", "shared", "footbench", "standard")
 
 
-def worker(checkout: str, suite: str, resolution: str, n_cases: int, overrides: dict) -> None:
+def worker(checkout: str, suite: str, resolution: str, n_cases: int, settings: list) -> None:
     """Answer case indices read from stdin with one JSON line [error mm, seconds, stages]."""
     sys.path.insert(0, os.path.abspath(checkout))
     from footlandmarks import suite as fb
+    from footlandmarks.bench import parse_overrides
     from footlandmarks.core import predict_landmarks
     from footlandmarks.core.landmarks import landmark_error
+    overrides = parse_overrides(settings)       # this checkout's options
     template, landmarks = fb.source_template(suite, resolution)
     cases = list(fb.iter_cases(suite, n_cases))
     print("ready", flush=True)
@@ -43,13 +45,6 @@ def worker(checkout: str, suite: str, resolution: str, n_cases: int, overrides: 
                               target_faces=mesh.faces, **overrides)
         err = landmark_error(r.landmarks, truth["landmarks"], to_mm)[0]
         print(json.dumps([err, r.seconds, r.stage_seconds]), flush=True)
-
-
-def _value(text: str):
-    try:
-        return json.loads(text)
-    except ValueError:
-        return text
 
 
 def main(argv=None) -> int:
@@ -62,10 +57,13 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    overrides = dict((k, _value(v)) for k, v in (s.split("=", 1) for s in a.set))
     if a.worker:
-        worker(a.worker, a.suite, a.resolution, a.cases, overrides)
+        worker(a.worker, a.suite, a.resolution, a.cases, a.set)
         return 0
+    sys.path.insert(0, os.path.join(HERE, ".."))
+    from footlandmarks.bench import parse_overrides
+    from footlandmarks.suite import load_index
+    parse_overrides(a.set)                      # a bad --set fails here, not in a worker
     args = ["--suite", a.suite, "--resolution", a.resolution, "--cases", str(a.cases)]
     for s in a.set:
         args += ["--set", s]
@@ -76,7 +74,7 @@ def main(argv=None) -> int:
         if p.stdout.readline().strip() != "ready":
             print("a worker failed to start", file=sys.stderr)
             return 1
-    n = min(a.cases, len(json.load(open(os.path.join(a.suite, "index.json")))["cases"]))
+    n = len(load_index(a.suite, a.cases))
     res = [[], []]
     for i in range(n):
         for k in ((0, 1) if i % 2 == 0 else (1, 0)):
