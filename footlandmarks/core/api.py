@@ -137,10 +137,13 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and looks_one_sided(*flat)))
+    # the scan points pairing scan -> template in the polishes: one set, the same points in
+    # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
+    polish = _polish_index(len(X), rng) if method != "icp" and not one_sided else None
     if one_sided:
         T, mirrored, margin, sigma2 = _one_sided_stage(Xn, Vn, opts, rng)
     else:
-        T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng)
+        T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng, polish)
     timings["rigid"] = time.perf_counter() - t
     # the working frame is the template's normalised (and, if so decided, mirrored) frame:
     # the scan comes to the template, so every setting below means the same for any scan
@@ -161,7 +164,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         if opts.affine and not one_sided:
             t = time.perf_counter()
             report(0.1, "affine alignment")
-            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng_affine, target.tree)
+            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng_affine, target.tree, polish)
             W4 = to_world.matrix()
             affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
@@ -212,7 +215,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
 
 # ----------------------------------------------------------------------------- stages
 
-def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
+def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None):
     """(T template_n -> target_n, mirrored?, side score margin, CPD sigma^2).
 
     side="auto" fits the template and its mirror image and keeps the likelier:
@@ -227,7 +230,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     sides = _sides(opts)
     fits = {}
     tree_x = cKDTree(Xn)             # built once: a real scan's tree costs more than the fits using it
-    Xr = _polish_subset(Xn, rng) if method != "icp" else None   # the baseline draws its own
+    Xr = Xn if polish is None else Xn[polish]
     for mirrored in sides:
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
@@ -258,11 +261,11 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng):
     return T, mirrored, margin, sigma2
 
 
-def _polish_subset(X, rng):
-    """The scan points that pair scan -> template in the polishes: all, or for a scan denser
-    than POLISH_SCAN_POINTS a uniform random subset of that many (drawn only then, so the
-    random streams of ordinary scans stay as they were)."""
-    return X if len(X) <= POLISH_SCAN_POINTS else X[subsample(len(X), POLISH_SCAN_POINTS, rng)]
+def _polish_index(n, rng):
+    """Which of n scan points pair scan -> template in the polishes: None (all), or for a scan
+    denser than POLISH_SCAN_POINTS a uniform random subset of that many (drawn only then, so
+    the random streams of ordinary scans stay as they were)."""
+    return None if n <= POLISH_SCAN_POINTS else subsample(n, POLISH_SCAN_POINTS, rng)
 
 
 def _sides(opts: Options) -> tuple:
@@ -279,7 +282,7 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
     return fit.transform, fit.mirrored, margin, None
 
 
-def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None):
+def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None):
     """Affine CPD, then a symmetric affine ICP polish; returns the moved points and the 4x4.
 
     Without the CPD (affine_cpd=False, the ICP from the rigid fit) footbench's medians
@@ -292,7 +295,7 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None):
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
         aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
     aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x,
-                               X_rev=_polish_subset(Xw, rng))
+                               X_rev=None if polish is None else Xw[polish])
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
     return aff.apply(Vw), aff.apply(Lw), A4

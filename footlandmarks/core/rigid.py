@@ -147,9 +147,18 @@ def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9,
     X_rev: the scan points that measure the direction scan -> TY (default all of X; a
     uniform subset of a dense scan says the same for less).
     """
-    d1, _ = (tree_x or cKDTree(X)).query(TY)
-    d2, _ = cKDTree(TY, balanced_tree=False).query(X if X_rev is None else X_rev)
+    d1, _, d2, _ = closest_both_ways(X, TY, tree_x, X_rev)
     return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
+
+
+def closest_both_ways(X: np.ndarray, TY: np.ndarray, tree_x: cKDTree | None = None,
+                      X_rev: np.ndarray | None = None):
+    """(d1, j, d2, i): TY's distances to and indices of their closest X, and X_rev's (default
+    all of X) to and of their closest TY. The one two-way query behind the symmetric scores
+    and pairs; TY's tree is throw-away (it moves every call), so it is built unbalanced."""
+    d1, j = (tree_x or cKDTree(X)).query(TY)
+    d2, i = cKDTree(TY, balanced_tree=False).query(X if X_rev is None else X_rev)
+    return d1, j, d2, i
 
 
 def _trimmed_mean(d, trim):
@@ -345,10 +354,8 @@ def symmetric_pairs(X: np.ndarray, Y: np.ndarray, TY: np.ndarray, trim: float,
     two directions summed), ready for a least-squares map Y -> X. X_rev: the points of X
     paired in the direction X -> TY (default all of X).
     """
-    tree_x = tree_x or cKDTree(X)
     Xr = X if X_rev is None else X_rev
-    d1, j = tree_x.query(TY)
-    d2, i = cKDTree(TY, balanced_tree=False).query(Xr)
+    d1, j, d2, i = closest_both_ways(X, TY, tree_x, Xr)
     k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
     src = np.vstack([Y[k1], Y[i[k2]]])
     dst = np.vstack([X[j[k1]], Xr[k2]])

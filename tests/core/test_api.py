@@ -137,14 +137,10 @@ def test_dense_scans_pair_a_uniform_subset_in_the_polishes():
     an ordinary scan keeps all of them and leaves the random stream untouched (so its
     results do not depend on the cap)."""
     from footlandmarks.core import api
-    X = np.random.default_rng(0).normal(size=(api.POLISH_SCAN_POINTS, 3))
+    n = api.POLISH_SCAN_POINTS
     rng = np.random.default_rng(1)
-    assert api._polish_subset(X, rng) is X
+    assert api._polish_index(n, rng) is None
     assert rng.random() == np.random.default_rng(1).random()
-    dense = np.vstack([X, X + 1.0])
-    sub = api._polish_subset(dense, np.random.default_rng(2))
-    assert len(sub) == api.POLISH_SCAN_POINTS
-    first, second = set(map(tuple, X)), set(map(tuple, X + 1.0))
-    rows = list(map(tuple, sub))
-    assert len(set(rows)) == len(rows) and all(r in first or r in second for r in rows)
-    assert 0.4 < np.mean([r in second for r in rows]) < 0.6       # uniform: both halves alike
+    idx = api._polish_index(2 * n, np.random.default_rng(2))
+    assert len(idx) == n and len(np.unique(idx)) == n and idx.min() >= 0 and idx.max() < 2 * n
+    assert 0.4 < np.mean(idx >= n) < 0.6                          # uniform: both halves alike
