@@ -34,8 +34,9 @@ class Options:
     # --- correspondences (the paper: closest point, point-to-point)
     tangential: float = 0.1           # 1 = point-to-point; 0 = point-to-plane
     reverse: float = 1.0              # weight of scan -> template pairs (0 = paper)
-    max_reverse_points: int | None = 5000  # scan points forming those pairs (a random subset,
-                                      # weighted up to the whole scan's pull; None = all)
+    max_reverse_points: int | None = 5000  # scan points forming those pairs (a random subset of
+                                      # a denser scan, each pair weighing `reverse`, so a dense
+                                      # scan does not pull harder; None = all)
     robust: bool = True               # Welsch-weighted pairs + facing test (outliers, partial scans)
     # --- initial alignment
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),

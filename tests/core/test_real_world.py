@@ -122,6 +122,33 @@ def test_a_mesh_given_as_bare_vertices_scores_like_the_mesh(template_5k, standar
     assert mesh < 3.0 and verts < mesh + 0.5
 
 
+def sample_surface(V, F, n, rng):
+    """n points uniformly over a triangle mesh's area."""
+    tri = V[F]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = rng.choice(len(F), n, p=area / area.sum())
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[f]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+
+
+def test_a_dense_scan_scores_like_a_sparse_one(template_5k, standard_dir):
+    """The same foot as 30k scan points instead of a 5k mesh: more points must not pull the
+    template off. When the reverse pairs of a dense scan were weighted up to the whole scan
+    (6x here), this case scored 3.7 mm as 30k points against 1.8 as the mesh; now 1.7."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_011")
+    rng = np.random.default_rng(11)
+    dense = sample_surface(m.vertices, m.faces, 30000, rng) + rng.normal(0.0, 3e-4, (30000, 3))
+    mesh = landmark_error(predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+                          .landmarks, truth["landmarks"], 1000.0)[0]
+    points = landmark_error(predict_landmarks(V, lm, dense, template_faces=F).landmarks,
+                            truth["landmarks"], 1000.0)[0]
+    assert mesh < 3.0 and points < mesh + 0.5
+
+
 def sole_only(standard_dir, cid, template_landmarks, thickness=0.03, mirror=False):
     """The bottom 3 cm of a footbench case along the foot's own up direction (a plantar scan)."""
     from footlandmarks.core.rigid import weighted_similarity
