@@ -125,8 +125,10 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     report = progress or (lambda f, s: None)
     # one random stream per stage: a stage's subsets then stay the same when another stage's
     # settings change, so comparing two options compares the options, not two new draws
-    rng, rng_surface, rng_affine, rng_fit = (np.random.default_rng(s)
-                                             for s in np.random.SeedSequence(opts.seed).spawn(4))
+    rng, rng_surface, rng_affine, rng_fit, rng_thin = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(opts.seed).spawn(5))
+    X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
+    X, FX, scan_normals = _thinned(X, FX, opts.max_scan_points, rng_thin)
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -154,7 +156,8 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
-    target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points, rng=rng_surface)
+    target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points, rng=rng_surface,
+                                 normals=None if scan_normals is None else scan_normals @ T.R)
 
     affine_world = None
     energy, trace, iterations = float("nan"), [], 0
@@ -193,7 +196,9 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
-        measurements = foot_measurements(dict(zip(names, landmarks_world)), X, FX)
+        # a mesh's sections are its edge crossings (cheap at any size); points give slabs
+        surface, surface_faces = (X_all, FX_all) if FX_all is not None else (X, None)
+        measurements = foot_measurements(dict(zip(names, landmarks_world)), surface, surface_faces)
     timings["output"] = time.perf_counter() - t
     report(1.0, "done")
     side = "mirrored" if mirrored else "same"
@@ -259,6 +264,19 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None):
         mirrored, margin = sides[0], float("nan")
     _, T, sigma2 = fits[mirrored]
     return T, mirrored, margin, sigma2
+
+
+def _thinned(X, FX, max_points, rng):
+    """(points, faces, normals) the registration works on: the scan itself, or for a scan of
+    more than max_points points a uniform random subset of that many. A 300k-point scan
+    took 6 s, most of it in per-point work (normals, spacing, diagnostics) that a subset
+    does as well: the standard meshes resampled to 30k, 100k and 300k points scored alike.
+    A thinned mesh keeps its own (oriented) vertex normals, taken on the whole mesh."""
+    if max_points is None or len(X) <= max_points:
+        return X, FX, None
+    keep = subsample(len(X), max_points, rng)
+    normals = vertex_normals(X, FX)[keep] if FX is not None else None
+    return X[keep], None, normals
 
 
 def _polish_index(n, rng):

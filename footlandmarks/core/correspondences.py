@@ -26,6 +26,9 @@ from scipy.spatial import cKDTree
 from .geometry import point_cloud_normals, spatial_order, subsample, vertex_normals
 
 
+SPACING_SAMPLE = 20000      # scan points whose nearest-neighbour gap gives the spacing
+
+
 @dataclass
 class TargetSurface:
     """A target scan prepared for closest-point queries (normalised frame)."""
@@ -49,17 +52,22 @@ class TargetSurface:
 
     @staticmethod
     def build(points: np.ndarray, faces: np.ndarray | None = None, max_pull: int | None = None,
-              rng: np.random.Generator | None = None) -> "TargetSurface":
+              rng: np.random.Generator | None = None,
+              normals: np.ndarray | None = None) -> "TargetSurface":
         """max_pull: at most this many scan points (a uniform random subset, so outliers are
         not over-represented) form the reverse pairs, each with the same weight, so that the
         reverse term stops growing with the scan's density; None = all. The forward pairs
-        always see every point."""
+        always see every point. normals: oriented unit normals, if known (those of a mesh
+        that was thinned to points)."""
         tree = cKDTree(points)
-        if faces is not None and len(faces):
+        if normals is not None:
+            normals, oriented = np.array(normals, float), True
+        elif faces is not None and len(faces):
             normals, oriented = vertex_normals(points, faces), True
         else:
             normals, oriented = point_cloud_normals(points, tree=tree), False
-        d, _ = tree.query(points, k=2)
+        # the median gap to the nearest other point; a stride subset of a dense scan tells it
+        d, _ = tree.query(points[::max(1, len(points) // SPACING_SAMPLE)], k=2)
         pull = None
         if max_pull is not None and len(points) > max_pull:
             pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))

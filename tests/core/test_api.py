@@ -144,3 +144,20 @@ def test_dense_scans_pair_a_uniform_subset_in_the_polishes():
     idx = api._polish_index(2 * n, np.random.default_rng(2))
     assert len(idx) == n and len(np.unique(idx)) == n and idx.min() >= 0 and idx.max() < 2 * n
     assert 0.4 < np.mean(idx >= n) < 0.6                          # uniform: both halves alike
+
+
+def test_thinning_keeps_each_kept_vertex_its_whole_mesh_normal(template_2k):
+    """A mesh above max_scan_points becomes a point subset that carries the normals of the
+    whole mesh (oriented, unlike normals estimated from the subset); below the cap the scan
+    is passed through as it is."""
+    from footlandmarks.core import api
+    from footlandmarks.core.geometry import vertex_normals
+    V, F, _ = template_2k
+    same = api._thinned(V, F, len(V), np.random.default_rng(0))
+    assert same[0] is V and same[1] is F and same[2] is None
+    P, faces, N = api._thinned(V, F, 500, np.random.default_rng(0))
+    assert faces is None and len(P) == len(N) == 500
+    rows = {tuple(v): i for i, v in enumerate(V)}
+    whole = vertex_normals(V, F)
+    assert np.allclose(N, whole[[rows[tuple(p)] for p in P]])
+    assert np.mean(np.einsum("ij,ij->i", N, P - V.mean(axis=0)) > 0) > 0.9     # outward

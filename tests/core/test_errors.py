@@ -82,6 +82,8 @@ def test_bad_options_and_method(good):
         predict_landmarks(V, lm, V, options=Options(tangential=2.0))
     with pytest.raises(InputError, match="affine_iterations"):
         predict_landmarks(V, lm, V, affine_iterations=0)
+    with pytest.raises(InputError, match="max_scan_points"):
+        predict_landmarks(V, lm, V, max_scan_points=5)
 
 
 def test_errors_are_value_errors_with_one_base_class():

@@ -149,6 +149,26 @@ def test_a_dense_scan_scores_like_a_sparse_one(template_5k, standard_dir):
     assert mesh < 3.0 and points < mesh + 0.5
 
 
+@pytest.mark.parametrize("form", ["mesh", "points"])
+def test_a_scan_above_max_scan_points_is_registered_on_a_subset(template_5k, standard_dir, form):
+    """A scan denser than max_scan_points is thinned to a uniform subset (a mesh keeps its
+    oriented normals, taken on the whole mesh); it scores like the whole scan, the caller's
+    arrays stay untouched, and a mesh's measurements still come from the whole mesh."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_011")
+    X = m.vertices.copy()
+    faces = m.faces if form == "mesh" else None
+    whole = predict_landmarks(V, lm, X, template_faces=F, target_faces=faces)
+    thin = predict_landmarks(V, lm, X, template_faces=F, target_faces=faces, max_scan_points=2500)
+    e_whole = landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0]
+    e_thin = landmark_error(thin.landmarks, truth["landmarks"], 1000.0)[0]
+    assert np.array_equal(X, m.vertices)
+    assert thin.side == "same" and len(thin.deformed_vertices) == len(V)
+    assert e_whole < 3.0 and e_thin < e_whole + 0.7
+    girth = [r.measurements["ball_girth"].value for r in (whole, thin)]
+    assert abs(girth[0] - girth[1]) < 0.005                   # metres: within 5 mm
+
+
 def sole_only(standard_dir, cid, template_landmarks, thickness=0.03, mirror=False):
     """The bottom 3 cm of a footbench case along the foot's own up direction (a plantar scan)."""
     from footlandmarks.core.rigid import weighted_similarity
