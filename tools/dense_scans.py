@@ -21,19 +21,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from footlandmarks import suite  # noqa: E402
 from footlandmarks.bench import parse_overrides  # noqa: E402
 from footlandmarks.core import predict_landmarks  # noqa: E402
+from footlandmarks.core.geometry import sample_mesh_surface  # noqa: E402
 from footlandmarks.core.landmarks import landmark_error  # noqa: E402
-
-
-def sample_surface(V, F, n, rng):
-    """n points uniformly over a triangle mesh's area (as footbench samples its point clouds)."""
-    tri = V[F]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    f = rng.choice(len(F), n, p=area / area.sum())
-    u, v = rng.random(n), rng.random(n)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[f]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
 def main(argv=None):
@@ -56,7 +45,7 @@ def main(argv=None):
         rng = np.random.default_rng(int(cid.split("_")[-1]))
         for d in densities:
             noise = truth.get("noise_mm", 0.3) / mm
-            forms.append((f"{d} points", sample_surface(m.vertices, m.faces, d, rng)
+            forms.append((f"{d} points", sample_mesh_surface(m.vertices, m.faces, d, rng)[0]
                           + rng.normal(0.0, noise, (d, 3)), None))
         line = [cid]
         for name, X, F in forms:

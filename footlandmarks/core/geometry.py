@@ -159,6 +159,22 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return _unit(N)
 
 
+def sample_mesh_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Generator,
+                        N: np.ndarray | None = None):
+    """n points uniformly over a triangle mesh's area, with the vertex normals blended
+    barycentrically at each (unit; N: the vertex normals if at hand)."""
+    N = vertex_normals(V, F) if N is None else N
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    f = rng.choice(len(F), n, p=area / area.sum())
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    w = np.c_[1 - u - v, u, v]
+    P = np.einsum("nk,nkj->nj", w, V[F[f]])
+    return P, _unit(np.einsum("nk,nkj->nj", w, N[F[f]]))
+
+
 def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
     """Unoriented normals from the smallest principal axis of each point's k neighbours.
 

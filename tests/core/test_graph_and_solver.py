@@ -204,3 +204,19 @@ def test_spatial_order_is_a_permutation_that_keeps_neighbours_together():
     assert np.median(step) < 0.25 * np.median(np.linalg.norm(np.diff(X, axis=0), axis=1))
     assert np.array_equal(spatial_order(np.ones((5, 3))), np.arange(5))     # all equal: no 0 / 0
     assert len(spatial_order(np.zeros((0, 3)))) == 0
+
+
+def test_mesh_surface_samples_lie_on_the_mesh_evenly_by_area():
+    """sample_mesh_surface: points on the triangles, spread by area (a unit cube's six faces
+    get a sixth each), with unit outward normals blended from the vertices."""
+    from footlandmarks.core.geometry import sample_mesh_surface
+    V = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    P, N = sample_mesh_surface(V, F, 6000, np.random.default_rng(0))
+    on_face = np.isclose(P, 0.0) | np.isclose(P, 1.0)
+    assert on_face.any(axis=1).all() and (P >= -1e-12).all() and (P <= 1 + 1e-12).all()
+    counts = [(np.isclose(P[:, a], side)).sum() for a in range(3) for side in (0.0, 1.0)]
+    assert all(abs(c - 1000) < 120 for c in counts)
+    assert np.allclose(np.linalg.norm(N, axis=1), 1.0)
+    assert (np.einsum("ij,ij->i", N, P - 0.5) > 0).all()          # outward

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from footlandmarks.core import predict_landmarks
-from footlandmarks.core.geometry import Similarity, rotation_about
+from footlandmarks.core.geometry import Similarity, rotation_about, sample_mesh_surface
 from footlandmarks.core.landmarks import landmark_error
 from tests.conftest import load_case
 
@@ -122,18 +122,6 @@ def test_a_mesh_given_as_bare_vertices_scores_like_the_mesh(template_5k, standar
     assert mesh < 3.0 and verts < mesh + 0.5
 
 
-def sample_surface(V, F, n, rng):
-    """n points uniformly over a triangle mesh's area."""
-    tri = V[F]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    f = rng.choice(len(F), n, p=area / area.sum())
-    u, v = rng.random(n), rng.random(n)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[f]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-
-
 def test_a_dense_scan_scores_like_a_sparse_one(template_5k, standard_dir):
     """The same foot as 30k scan points instead of a 5k mesh: more points must not pull the
     template off. When the reverse pairs of a dense scan were weighted up to the whole scan
@@ -141,7 +129,7 @@ def test_a_dense_scan_scores_like_a_sparse_one(template_5k, standard_dir):
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, "case_011")
     rng = np.random.default_rng(11)
-    dense = sample_surface(m.vertices, m.faces, 30000, rng) + rng.normal(0.0, 3e-4, (30000, 3))
+    dense = sample_mesh_surface(m.vertices, m.faces, 30000, rng)[0] + rng.normal(0.0, 3e-4, (30000, 3))
     mesh = landmark_error(predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
                           .landmarks, truth["landmarks"], 1000.0)[0]
     points = landmark_error(predict_landmarks(V, lm, dense, template_faces=F).landmarks,
