@@ -125,8 +125,7 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     report = progress or (lambda f, s: None)
     # one random stream per stage: a stage's subsets then stay the same when another stage's
     # settings change, so comparing two options compares the options, not two new draws
-    rng, rng_surface, rng_affine, rng_fit, rng_thin = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(opts.seed).spawn(5))
+    rng, rng_surface, rng_affine, rng_fit, rng_thin = _streams(opts.seed)
     X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
     X, FX, scan_normals = _thinned(X, FX, opts.max_scan_points, rng_thin)
     timings = {}
@@ -264,6 +263,22 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None):
         mirrored, margin = sides[0], float("nan")
     _, T, sigma2 = fits[mirrored]
     return T, mirrored, margin, sigma2
+
+
+def _streams(seed):
+    """The random streams of one run: rigid, surface, affine, fit, thinning."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
+
+
+def working_scan(target_points, target_faces=None, options: Options | None = None):
+    """(points, faces, normals): the scan as predict_landmarks registers it with these options,
+    i.e. the same uniform subset when it has more than max_scan_points points (then faces is
+    None and normals are the whole mesh's at the kept vertices, or None for a point cloud);
+    otherwise the scan itself. For callers that measure against the scan afterwards."""
+    opts = options or Options()
+    X = np.asarray(target_points, float)
+    FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
+    return _thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 
 def _thinned(X, FX, max_points, rng):

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .api import Result, predict_landmarks, surface_distance
+from .api import Result, predict_landmarks, surface_distance, working_scan
 from .correspondences import TargetSurface
 from .errors import FootLandmarksError, InputError, LandmarkError
 from .measurements import foot_measurements
@@ -70,14 +70,18 @@ class MultiResult:
         P = np.array([self.consensus[n] for n in names])
         X = np.asarray(target_points, float)
         FX = np.asarray(target_faces) if target_faces is not None and len(target_faces) else None
-        # the same distance every Result reports (mesh, or tangent planes of a point cloud)
-        dist = surface_distance(P, TargetSurface.build(X, FX), X, FX)
+        # the same distance every Result reports (mesh, or tangent planes of a point cloud),
+        # against the scan as the registration saw it (a dense scan's subset)
+        W, FW, NW = working_scan(X, FX, best.options)
+        dist = surface_distance(P, TargetSurface.build(W, FW, normals=NW), W, FW)
         near = best.in_scan_distance
         lm = dict(zip(names, P))
+        # measured like predict_landmarks does: a whole mesh, or the (thinned) points
+        MX, MF = (X, FX) if FX is not None else (W, None)
         return replace(best, names=names, landmark_array=P,
                        landmark_distance={n: float(d) for n, d in zip(names, dist)},
                        landmark_in_scan={n: bool(d <= near) for n, d in zip(names, dist)},
-                       measurements=foot_measurements(lm, X, FX) if best.measurements else {})
+                       measurements=foot_measurements(lm, MX, MF) if best.measurements else {})
 
 
 def fit_quality(result: Result, target_points: np.ndarray) -> float:
@@ -87,6 +91,7 @@ def fit_quality(result: Result, target_points: np.ndarray) -> float:
     spills beyond it) pays for it; medians, so stray scan points do not decide.
     """
     D = result.deformed_vertices
+    target_points = working_scan(target_points, None, result.options)[0]   # a dense scan's subset
     d1 = cKDTree(target_points).query(D)[0]
     d2 = cKDTree(D).query(target_points)[0]
     return 0.5 * (float(np.median(d1)) + float(np.median(d2)))

@@ -71,3 +71,22 @@ def test_median_combination_is_the_per_landmark_median(template_2k, standard_dir
     assert med.deformed_vertices is multi.best.deformed_vertices
     with pytest.raises(InputError, match="combine"):
         multi.combined("mean", m.vertices)
+
+
+@pytest.mark.parametrize("form", ["mesh", "points"])
+def test_median_of_identical_templates_reports_what_the_registration_saw(template_2k, standard_dir, form):
+    """combine='median' recomputes distances and seen-flags against the scan; for a scan above
+    max_scan_points that must be the same subset the registration used, so identical templates
+    give back exactly the single run's figures."""
+    V, F, lm = template_2k
+    m, _ = load_case(standard_dir, "case_011")
+    faces = m.faces if form == "mesh" else None
+    opts = FAST.replace(max_scan_points=2500)
+    multi = predict_with_templates([Template("a", V, lm, F), Template("b", V, lm, F)], m.vertices,
+                                   target_faces=faces, options=opts)
+    med = multi.combined("median", m.vertices, faces)
+    for n in lm:
+        assert med.landmark_distance[n] == pytest.approx(multi.best.landmark_distance[n], abs=1e-12)
+        assert med.landmark_in_scan[n] == multi.best.landmark_in_scan[n]
+    ball = [r.measurements["ball_girth"].value for r in (med, multi.best)]
+    assert ball[0] == pytest.approx(ball[1], abs=1e-12)
