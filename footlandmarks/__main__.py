@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from .core.errors import FootLandmarksError
-from .core.options import Options
+from .core.options import Options, parse_option_pairs
 
 
 def _options(a) -> Options:
@@ -21,6 +21,7 @@ def _options(a) -> Options:
         changes["side"] = a.side
     if a.template_side:
         changes["template_side"] = a.template_side
+    changes.update(parse_option_pairs(a.set))       # any option, after the named flags
     return opts.replace(**changes).validate()
 
 
@@ -41,6 +42,9 @@ def main(argv=None) -> int:
                    help="left/right: detect (default), same as the template, or mirrored")
     g.add_argument("--template-side", choices=["left", "right"],
                    help="the template's side, so the scan's side is reported as left/right")
+    g.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE",
+                   help="any registration option (core/options.py), e.g. --set max_scan_points=None; "
+                        "repeatable")
     b = sub.add_parser("batch", parents=[common], help="landmarks for every scan in a folder")
     b.add_argument("--template", required=True, action="append",
                    help=".blend with an annotated template, or PLY/OBJ/STL; repeat for several "

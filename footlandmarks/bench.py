@@ -18,7 +18,6 @@ Timing is of predict_landmarks alone (file reading excluded), rigid start includ
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import sys
 import time
@@ -28,7 +27,7 @@ import numpy as np
 
 from .core import Options, predict_landmarks
 from .core.errors import FootLandmarksError
-from .core.options import OPTION_NAMES
+from .core.options import parse_option_pairs
 from .core.landmarks import landmark_error
 from .progress import Progress
 from .suite import load_case, load_index, source_template
@@ -41,18 +40,11 @@ MEMORY_CASES = 2      # cases per cell re-run under tracemalloc for the peak mem
 
 
 def parse_overrides(pairs: list[str]) -> dict:
-    out = {}
-    for p in pairs or []:
-        if "=" not in p:
-            raise SystemExit(f"--set expects key=value, got {p!r}")
-        k, v = p.split("=", 1)
-        if k not in OPTION_NAMES:
-            raise SystemExit(f"--set: unknown option {k!r}; options are: {', '.join(OPTION_NAMES)}")
-        try:
-            out[k] = ast.literal_eval(v)
-        except (ValueError, SyntaxError):
-            out[k] = v
-    return out
+    """--set OPTION=VALUE pairs as Options overrides; a bad pair ends the command with its message."""
+    try:
+        return parse_option_pairs(pairs)
+    except FootLandmarksError as e:
+        raise SystemExit(str(e)) from None
 
 
 def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=None,

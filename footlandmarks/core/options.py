@@ -104,7 +104,8 @@ class Options:
             problems.append("solver must be 'hybrid' or 'nodewise'")
         if not self.alpha > 0:
             problems.append("alpha must be positive")
-        if not self.stiffness_schedule or any(not a > 0 for a in self.stiffness_schedule):
+        if not self.stiffness_schedule or any(
+                not isinstance(a, (int, float)) or not a > 0 for a in self.stiffness_schedule):
             problems.append("stiffness_schedule must be a non-empty list of positive factors")
         if self.iterations < 1 or self.coarse_iterations < 1:
             problems.append("iterations and coarse_iterations must be at least 1")
@@ -141,3 +142,35 @@ class Options:
 
 
 OPTION_NAMES = tuple(f.name for f in fields(Options))
+
+
+def parse_option_pairs(pairs) -> dict:
+    """{"name": value} from "name=value" strings (command lines' --set); values are Python
+    literals (numbers, None, tuples, True) or else plain strings. Raises InputError for a
+    pair without "=" or an unknown option name."""
+    import ast
+    from .errors import InputError
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise InputError(f"--set expects OPTION=VALUE, got {p!r}")
+        k, v = (x.strip() for x in p.split("=", 1))
+        if k not in OPTION_NAMES:
+            raise InputError(f"--set: unknown option {k!r}; options are: {', '.join(OPTION_NAMES)}")
+        try:
+            val = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            val = v
+        if isinstance(val, list):
+            val = tuple(val)
+        kinds = {t.strip() for t in _FIELD_TYPES[k].split("|")}
+        kind = "None" if val is None else type(val).__name__
+        if kind == "int" and "float" in kinds:
+            val, kind = float(val), "float"
+        if kind not in kinds:
+            raise InputError(f"--set {k}: expected {' or '.join(sorted(kinds))}, got {v!r}")
+        out[k] = val
+    return out
+
+
+_FIELD_TYPES = {f.name: str(f.type) for f in fields(Options)}

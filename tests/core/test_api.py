@@ -161,3 +161,24 @@ def test_thinning_keeps_each_kept_vertex_its_whole_mesh_normal(template_2k):
     whole = vertex_normals(V, F)
     assert np.allclose(N, whole[[rows[tuple(p)] for p in P]])
     assert np.mean(np.einsum("ij,ij->i", N, P - V.mean(axis=0)) > 0) > 0.9     # outward
+
+
+def test_any_option_can_be_set_from_a_command_line():
+    """--set OPTION=VALUE (batch, demo, bench): literals parsed, a wrong name or type is a clear
+    error, and the batch command turns it into 'error: ...' with exit code 2."""
+    import pytest
+    from footlandmarks.__main__ import main
+    from footlandmarks.core.errors import InputError
+    from footlandmarks.core.options import parse_option_pairs
+    got = parse_option_pairs(["max_scan_points=None", "alpha=500", "stiffness_schedule=[0.1, 1]",
+                              "side=same", "robust=False"])
+    assert got == {"max_scan_points": None, "alpha": 500.0, "stiffness_schedule": (0.1, 1),
+                   "side": "same", "robust": False}
+    assert Options().replace(**got).validate().alpha == 500.0
+    for bad, msg in [("nodes=3", "unknown option 'nodes'"), ("n_nodes=2.5", "expected int"),
+                     ("max_scan_points=lots", "expected None or int"), ("alpha", "OPTION=VALUE")]:
+        with pytest.raises(InputError, match=msg):
+            parse_option_pairs([bad])
+    with pytest.raises(InputError, match="stiffness_schedule"):
+        Options(stiffness_schedule=("a",)).validate()
+    assert main(["demo", "--out", "/nonexistent/never", "--set", "n_nodes=lots"]) == 2
