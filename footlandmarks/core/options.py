@@ -47,6 +47,8 @@ class Options:
     template_side: str | None = None  # "left" / "right": the template's side, to name the scan's
     one_sided: str = "auto"           # "auto": a scan much flatter than the template (sole only)
                                       # is aligned to the template's slab (core.partial); "on", "off"
+    crop_leg: bool = True             # scan points well above the template's top (a leg it
+                                      # lacks) are left out and the fit started again (ours)
     affine: bool = True               # affine alignment after the rigid stage (ours)
     affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
@@ -68,6 +70,7 @@ class Options:
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
+                       crop_leg=False,
                        coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)

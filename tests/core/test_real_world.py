@@ -203,3 +203,37 @@ def test_real_left_and_right_scans_agree(data_dir):
     assert rl.target_side == "left" and rr.target_side == "right"
     d = np.array(list(dis.values())) * 1000.0
     assert d.mean() < 5.0 and d.max() < 9.0, dict(zip(dis, d.round(1)))
+
+
+def with_leg(standard_dir, cid, template_landmarks, height):
+    """A footbench case with `height` (m) of leg added above its ankle: a cylinder of points
+    on the ankle opening's rim, about as dense as the foot's own surface."""
+    from footlandmarks.core.rigid import weighted_similarity
+    m, truth = load_case(standard_dir, cid)
+    names = list(template_landmarks)
+    T = weighted_similarity(np.array([template_landmarks[n] for n in names]),
+                            np.array([truth["landmarks"][n] for n in names]))
+    Xt = T.inverse().apply(m.vertices)                      # the case, upright like the template
+    top = Xt[:, 2].max()
+    rim = Xt[Xt[:, 2] > top - 0.005]
+    c = rim[:, :2].mean(axis=0)
+    r = np.median(np.linalg.norm(rim[:, :2] - c, axis=1))
+    rng = np.random.default_rng(0)
+    n = int(len(Xt) * 4.0 * height)
+    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(top, top + height, n)
+    leg = np.c_[c[0] + r * np.cos(th), c[1] + r * np.sin(th), z]
+    return T.apply(np.vstack([Xt, leg])), truth
+
+
+def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard_dir):
+    """10 cm of leg above the template's top: the rigid fit and the reverse pairs saw it
+    (8.4 mm before); now it is left out, with a warning, and the caller's array is untouched."""
+    V, F, lm = template_5k
+    X, truth = with_leg(standard_dir, "case_011", lm, 0.10)
+    X0 = X.copy()
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 3.5
+    assert any("above the template's top" in w for w in r.warnings)
+    assert np.array_equal(X, X0)
+    plain = predict_landmarks(V, lm, X, template_faces=F, crop_leg=False)
+    assert not any("above the template's top" in w for w in plain.warnings)
