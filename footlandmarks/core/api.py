@@ -42,11 +42,11 @@ POLISH_SCAN_POINTS = 8000             # scan points pairing scan -> template in 
                                       # scan then costs about what a 5k one does)
 SIDE_TRUST = 0.85                     # a point-cloud normal takes the template's side only where
                                       # the two lines agree this well (TargetSurface.orient_like)
-CROP_MARGIN = 0.08                   # scan points this far (template lengths, ~2 cm) above the
-                                     # template's top are a leg the template lacks ...
+CROP_MARGIN = 0.08                    # scan points this far (template lengths, ~2 cm) above the
+                                      # template's top are a leg the template lacks ...
+CROP_MIN_FRACTION = 0.02              # ... and are left out when at least this share of the scan
+                                      # (footbench and the real scans: at most 0.4 %, all outliers)
 CROP_WARNING = "part of the scan lay above the template's top"
-CROP_MIN_FRACTION = 0.02             # ... and are left out when at least this share of the scan
-                                     # (footbench and the real scans: at most 0.4 %, all outliers)
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
                                       # this many scan spacings is past the scan's edge (_diagnostics)
 
@@ -101,8 +101,7 @@ class Result:
 
 def predict_landmarks(template_vertices, template_landmarks, target_points, *,
                       template_faces=None, target_faces=None, options: Options | None = None,
-                      method: str = "graph", progress=None, _crop_rounds: int = 2,
-                      _scan_total: int | None = None, **overrides) -> Result:
+                      method: str = "graph", progress=None, **overrides) -> Result:
     """Register the template onto the target and return the landmarks it carries there.
 
     template_vertices: (n, 3) template points (mesh vertices).
@@ -117,6 +116,14 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     Raises a FootLandmarksError (a ValueError) with a readable message for bad input.
     Never modifies the arrays passed in.
     """
+    return _predict(template_vertices, template_landmarks, target_points, template_faces,
+                    target_faces, options, method, progress, overrides, crop_rounds=2)
+
+
+def _predict(template_vertices, template_landmarks, target_points, template_faces, target_faces,
+             options, method, progress, overrides, crop_rounds, scan_total=None) -> Result:
+    """predict_landmarks; crop_rounds: how many more times a leg may be cropped off and the
+    registration restarted; scan_total: the caller's point count, for the crop warning."""
     t_start = time.perf_counter()
     opts = (options or Options()).replace(**overrides) if overrides else (options or Options())
     opts.validate()
@@ -158,17 +165,16 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     Vw, Lw = Vn @ M.T, Ln @ M.T
     Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
     Xw = T.inverse().apply(Xn)
-    if method == "graph" and opts.crop_leg and not one_sided and _crop_rounds > 0:
-        above = _above_template(Vw, names, Lw, Xw, M)
+    if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
+        above = _above_template(Vw, names, Lw, Xw)
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
             # better pose); what the caller gave is left as it was
             keep = ~above
-            total = _scan_total or len(X)
-            r = predict_landmarks(V, dict(zip(names, L)), X[keep], template_faces=F,
-                                  target_faces=_faces_within(FX, keep), options=opts,
-                                  method=method, progress=lambda f, st: report(0.1 + 0.9 * f, st),
-                                  _crop_rounds=_crop_rounds - 1, _scan_total=total)
+            # (a thinned mesh comes back as points here: a dense mesh with a leg loses its faces)
+            total = scan_total or len(X)
+            r = _predict(V, (names, L), X[keep], F, _faces_within(FX, keep), opts, method,
+                         lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1, total)
             if not any(w.startswith(CROP_WARNING) for w in r.warnings):     # the last crop says it
                 left = 1.0 - keep.sum() / total
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "
@@ -305,7 +311,7 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     return _thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 
-def _above_template(Vw, names, Lw, Xw, M):
+def _above_template(Vw, names, Lw, Xw):
     """Which scan points lie more than CROP_MARGIN above the aligned template's top, when they
     are at least CROP_MIN_FRACTION of the scan (else None). Up is the template's foot frame
     (its landmarks: heel, toe 2, medial and lateral extremes, lower heel); a template without
