@@ -25,7 +25,8 @@ from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
 from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
-                       point_cloud_normals, spatial_order, subsample, vertex_normals)
+                       point_cloud_normals, separate_parts, spatial_order, subsample,
+                       vertex_normals)
 from .graph import build_graph, deform
 from .measurements import foot_measurements
 from .options import Options
@@ -47,6 +48,8 @@ CROP_MARGIN = 0.08                    # scan points this far (template lengths, 
 CROP_MIN_FRACTION = 0.02              # ... and are left out when at least this share of the scan
                                       # (footbench and the real scans: at most 0.4 %, all outliers)
 CROP_WARNING = "part of the scan lay above the template's top"
+SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
+SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
                                       # this many scan spacings is past the scan's edge (_diagnostics)
 
@@ -151,6 +154,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and looks_one_sided(*flat)))
+    if not one_sided:        # a sole's contact patches (heel, ball) may lie apart: not two feet
+        _refuse_several_feet(Xn)
     # the scan points pairing scan -> template in the polishes: one set, the same points in
     # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
     polish = _polish_index(len(X), rng) if method != "icp" and not one_sided else None
@@ -309,6 +314,20 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
     return _thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
+
+
+def _refuse_several_feet(Xn):
+    """Raise InputError when the scan falls into two or more separate parts of a foot's size
+    (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
+    off, with no other warning on two footbench cases side by side)."""
+    P = Xn[::max(1, len(Xn) // 5000)]            # a stride subset has the same parts
+    parts = np.bincount(separate_parts(P, SEPARATE_GAP))
+    big = parts[parts >= SEPARATE_SHARE * len(P)]
+    if len(big) >= 2:
+        shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
+        raise InputError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
+                         "two feet, or a foot and something else? Register one foot at a time "
+                         "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
 
 
 def _above_template(Vw, names, Lw, Xw):

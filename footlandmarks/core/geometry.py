@@ -175,6 +175,24 @@ def sample_mesh_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Gen
     return P, _unit(np.einsum("nk,nkj->nj", w, N[F[f]]))
 
 
+def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
+    """Part label per point: points joined through chains of nearest neighbours (k each) less
+    than gap point spacings apart (the median nearest-neighbour distance) share a part. Labels
+    are ordered by part size, 0 the largest."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    k = min(k + 1, len(X))
+    d, nb = cKDTree(X).query(X, k=k)
+    ok = d[:, 1:] < gap * float(np.median(d[:, 1]))
+    rows = np.repeat(np.arange(len(X)), k - 1)[ok.ravel()]
+    G = coo_matrix((np.ones(len(rows)), (rows, nb[:, 1:].ravel()[ok.ravel()])), shape=(len(X), len(X)))
+    _, labels = connected_components(G, directed=False)
+    sizes = np.bincount(labels)
+    rank = np.empty_like(sizes)
+    rank[np.argsort(-sizes, kind="stable")] = np.arange(len(sizes))
+    return rank[labels]
+
+
 def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
     """Unoriented normals from the smallest principal axis of each point's k neighbours.
 

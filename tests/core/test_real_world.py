@@ -237,3 +237,15 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert np.array_equal(X, X0)
     plain = predict_landmarks(V, lm, X, template_faces=F, crop_leg=False)
     assert not any("above the template's top" in w for w in plain.warnings)
+
+
+def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, standard_dir):
+    """Both feet in one scan: one template straddled both (80-220 mm off, no warning); now a
+    clear error. (Stray points are dust, not a part: test_stray_points_... still passes.)"""
+    from footlandmarks.core.errors import InputError
+    V, F, lm = template_2k
+    a, _ = load_case(standard_dir, "case_004")
+    b, _ = load_case(standard_dir, "case_011")
+    both = np.vstack([a.vertices, b.vertices - b.vertices.mean(0) + a.vertices.mean(0) + [0.15, 0.15, 0.0]])
+    with pytest.raises(InputError, match="2 separate parts"):
+        predict_landmarks(V, lm, both, template_faces=F, **FAST)
