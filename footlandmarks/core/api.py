@@ -25,8 +25,8 @@ from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
 from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
-                       point_cloud_normals, separate_parts, spatial_order, subsample,
-                       vertex_normals)
+                       floor_points, point_cloud_normals, separate_parts, spatial_order,
+                       subsample, vertex_normals)
 from .graph import build_graph, deform
 from .measurements import foot_measurements
 from .options import Options
@@ -48,6 +48,9 @@ CROP_MARGIN = 0.08                    # scan points this far (template lengths, 
 CROP_MIN_FRACTION = 0.02              # ... and are left out when at least this share of the scan
                                       # (footbench and the real scans: at most 0.4 %, all outliers)
 CROP_WARNING = "part of the scan lay above the template's top"
+FLOOR_THICKNESS = 2.0                 # a floor: a plane's points within this many spacings,
+FLOOR_MARGIN = 4.0                    # farther than this from the foot's footprint,
+FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
 SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
 SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
@@ -141,9 +144,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     report = progress or (lambda f, s: None)
     # one random stream per stage: a stage's subsets then stay the same when another stage's
     # settings change, so comparing two options compares the options, not two new draws
-    rng, rng_surface, rng_affine, rng_fit, rng_thin = _streams(opts.seed)
+    rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor = _streams(opts.seed)
     X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
     X, FX, scan_normals = _thinned(X, FX, opts.max_scan_points, rng_thin)
+    floor_share = 0.0
+    if method == "graph" and opts.remove_floor:
+        X, FX, scan_normals, floor_share = _without_floor(X, FX, scan_normals, V, rng_floor)
+        if floor_share:                    # measure without the floor too
+            X_all, FX_all = X, FX
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -227,6 +235,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         LYd = _snap(LYd, target, Xw, FX)
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
     warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat)
+    if floor_share:
+        warnings.insert(0, f"a floor the scan caught ({100 * floor_share:.0f}% of its points: a plane "
+                           "beyond the foot's outline) was left out")
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
@@ -301,8 +312,8 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None):
 
 
 def _streams(seed):
-    """The random streams of one run: rigid, surface, affine, fit, thinning."""
-    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
+    """The random streams of one run: rigid, surface, affine, fit, thinning, floor."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6))
 
 
 def working_scan(target_points, target_faces=None, options: Options | None = None):
@@ -314,6 +325,21 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
     return _thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
+
+
+def _without_floor(X, FX, normals, V, rng):
+    """(points, faces, normals, share): the scan without a floor it caught (geometry.floor_points:
+    a plane's points beyond the foot's footprint), when that floor holds FLOOR_SHARE of the
+    scan or more and what is left still looks like a whole foot (a sole-only scan's own sole
+    is never a floor); else the scan as it was and share 0."""
+    P = X[::max(1, len(X) // 5000)]
+    spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
+    floor = floor_points(X, FLOOR_THICKNESS * spacing, FLOOR_MARGIN * spacing, rng)
+    share = float(floor.mean())
+    keep = ~floor
+    if share < FLOOR_SHARE or looks_one_sided(flatness(X[keep]), flatness(V)):
+        return X, FX, normals, 0.0
+    return X[keep], _faces_within(FX, keep), None if normals is None else normals[keep], share
 
 
 def _refuse_several_feet(Xn):

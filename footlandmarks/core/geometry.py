@@ -193,6 +193,53 @@ def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
     return rank[labels]
 
 
+def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.Generator,
+                 trials: int = 200, sample: int = 1500) -> np.ndarray:
+    """Mask of the points of a floor the scan caught: the points within `thickness` of the
+    plane that holds the most points (RANSAC, scored on `sample` points) which lie outside the footprint
+    of everything else (the convex hull of the other points projected onto that plane, grown
+    by `margin`). A foot's own flat sole lies inside its footprint and is kept; so is all of a
+    sole-only scan, whose walls span its outline."""
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+    P = X[rng.choice(len(X), min(len(X), sample), replace=False)]
+    idx = rng.integers(0, len(P), (trials, 3))
+    n = np.cross(P[idx[:, 1]] - P[idx[:, 0]], P[idx[:, 2]] - P[idx[:, 0]])
+    L = np.linalg.norm(n, axis=1)
+    ok = L > 1e-12 * max(1.0, float(np.max(L)))
+    n, a = n[ok] / L[ok, None], P[idx[ok, 0]]
+    none = np.zeros(len(X), bool)
+    if not len(n):
+        return none
+    d = np.einsum("ij,ij->i", n, a)
+    best = int(np.argmax((np.abs(P @ n.T - d) < thickness).sum(axis=0)))
+    nrm, off = n[best], d[best]
+    for _ in range(3):          # refit to the inliers: a sample's plane is tilted a little
+        Q = P[np.abs(P @ nrm - off) < thickness]
+        if len(Q) < 3:
+            break
+        c = Q.mean(axis=0)
+        nrm = np.linalg.svd(Q - c, full_matrices=False)[2][2]
+        off = float(nrm @ c)
+    n, best, d = nrm[None], 0, np.array([off])
+    on = np.abs(X @ n[best] - d[best]) < thickness
+    if on.all() or (~on).sum() < 10:
+        return none
+    e1 = np.cross(n[best], [1.0, 0.0, 0.0] if abs(n[best][0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n[best], e1)
+    uv = np.c_[X @ e1, X @ e2]
+    body = uv[~on]
+    try:
+        hull = Delaunay(body[ConvexHull(body).vertices])
+    except QhullError:
+        return none
+    inside = hull.find_simplex(uv[on]) >= 0
+    near = cKDTree(body).query(uv[on], distance_upper_bound=margin)[0] < margin
+    out = none.copy()
+    out[np.flatnonzero(on)[~inside & ~near]] = True
+    return out
+
+
 def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
     """Unoriented normals from the smallest principal axis of each point's k neighbours.
 

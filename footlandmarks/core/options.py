@@ -47,6 +47,8 @@ class Options:
     template_side: str | None = None  # "left" / "right": the template's side, to name the scan's
     one_sided: str = "auto"           # "auto": a scan much flatter than the template (sole only)
                                       # is aligned to the template's slab (core.partial); "on", "off"
+    remove_floor: bool = True         # a floor plane caught beyond the foot's outline is left
+                                      # out before anything else (ours)
     crop_leg: bool = True             # scan points well above the template's top (a leg it
                                       # lacks) are left out and the fit started again (ours)
     affine: bool = True               # affine alignment after the rigid stage (ours)
@@ -70,7 +72,7 @@ class Options:
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
-                       crop_leg=False,
+                       crop_leg=False, remove_floor=False,
                        coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)

@@ -249,3 +249,26 @@ def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, stan
     both = np.vstack([a.vertices, b.vertices - b.vertices.mean(0) + a.vertices.mean(0) + [0.15, 0.15, 0.0]])
     with pytest.raises(InputError, match="2 separate parts"):
         predict_landmarks(V, lm, both, template_faces=F, **FAST)
+
+
+def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir):
+    """A foot standing on a scanned floor (40 x 24 cm, the part under the foot occluded): the
+    floor set the length normalisation and the rigid fit (99 mm here); now it is left out,
+    with a warning, and a clean scan's own flat sole is not taken for a floor."""
+    from scipy.spatial import ConvexHull, Delaunay
+    from footlandmarks.core.rigid import weighted_similarity
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_004")
+    names = list(lm)
+    T = weighted_similarity(np.array([lm[n] for n in names]), np.array([truth["landmarks"][n] for n in names]))
+    Xt = T.inverse().apply(m.vertices)                      # upright like the template
+    rng = np.random.default_rng(0)
+    c, z0 = Xt.mean(axis=0), Xt[:, 2].min()
+    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, 5000), rng.uniform(c[1] - 0.12, c[1] + 0.12, 5000),
+               z0 - 0.001 + rng.normal(0.0, 3e-4, 5000)]
+    fl = fl[Delaunay(Xt[ConvexHull(Xt[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
+    r = predict_landmarks(V, lm, T.apply(np.vstack([Xt, fl])), template_faces=F, **FAST)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
+    assert any("floor" in w for w in r.warnings)
+    clean = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, **FAST)
+    assert not any("floor" in w for w in clean.warnings)
