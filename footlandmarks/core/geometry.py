@@ -194,48 +194,66 @@ def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
 
 
 def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.Generator,
-                 trials: int = 200, sample: int = 1500) -> np.ndarray:
-    """Mask of the points of a floor the scan caught: the points within `thickness` of the
-    plane that holds the most points (RANSAC, scored on `sample` points) which lie outside the footprint
-    of everything else (the convex hull of the other points projected onto that plane, grown
-    by `margin`). A foot's own flat sole lies inside its footprint and is kept; so is all of a
-    sole-only scan, whose walls span its outline."""
-    from scipy.spatial import ConvexHull, Delaunay, QhullError
+                 trials: int = 200, sample: int = 1500, candidates: int = 8) -> np.ndarray:
+    """Mask of the points of a floor the scan caught: of the planes holding the most points
+    (RANSAC scored on `sample` points; the best `candidates`, each refitted to its inliers),
+    the one with the most points within `thickness` that lie outside the footprint of
+    everything else (the convex hull of the other points projected onto it, grown by
+    `margin`), and those points. A foot's own flat sole lies inside its footprint and is
+    kept; so is all of a sole-only scan, whose walls span its outline."""
     P = X[rng.choice(len(X), min(len(X), sample), replace=False)]
-    idx = rng.integers(0, len(P), (trials, 3))
-    n = np.cross(P[idx[:, 1]] - P[idx[:, 0]], P[idx[:, 2]] - P[idx[:, 0]])
-    L = np.linalg.norm(n, axis=1)
-    ok = L > 1e-12 * max(1.0, float(np.max(L)))
-    n, a = n[ok] / L[ok, None], P[idx[ok, 0]]
-    none = np.zeros(len(X), bool)
-    if not len(n):
-        return none
+    # candidate planes: the tangent planes of random sample points (the smallest axis of
+    # their 16 nearest sample points). A floor holding 13 % of the points is then a candidate
+    # 13 % of the time, where a three-point RANSAC draws it 0.2 % of the time
+    a = P[rng.choice(len(P), min(len(P), trials), replace=False)]
+    _, nb = cKDTree(P).query(a, k=min(16, len(P)))
+    Q = P[nb] - P[nb].mean(axis=1, keepdims=True)
+    n = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q))[1][:, :, 0]
+    best = np.zeros(len(X), bool)
     d = np.einsum("ij,ij->i", n, a)
-    best = int(np.argmax((np.abs(P @ n.T - d) < thickness).sum(axis=0)))
-    nrm, off = n[best], d[best]
-    for _ in range(3):          # refit to the inliers: a sample's plane is tilted a little
-        Q = P[np.abs(P @ nrm - off) < thickness]
-        if len(Q) < 3:
-            break
-        c = Q.mean(axis=0)
-        nrm = np.linalg.svd(Q - c, full_matrices=False)[2][2]
-        off = float(nrm @ c)
-    n, best, d = nrm[None], 0, np.array([off])
-    on = np.abs(X @ n[best] - d[best]) < thickness
+    count = (np.abs(P @ n.T - d) < thickness).sum(axis=0)
+    # the best few *distinct* planes: the runners-up of the top one are mostly itself, tilted
+    picked = []
+    for c in np.argsort(-count, kind="stable"):
+        if all(abs(n[c] @ n[q]) < 0.98 or abs(d[c] - d[q] * (n[c] @ n[q])) > thickness for q in picked):
+            picked.append(c)
+            if len(picked) == candidates:
+                break
+    plane, most = None, 0
+    for c in picked:
+        nrm, off = n[c], d[c]
+        for _ in range(3):      # refit to the inliers: a sampled plane is tilted a little
+            Q = P[np.abs(P @ nrm - off) < thickness]
+            if len(Q) < 3:
+                break
+            centre = Q.mean(axis=0)
+            nrm = np.linalg.svd(Q - centre, full_matrices=False)[2][2]
+            off = float(nrm @ centre)
+        k = int(_beyond_footprint(P, nrm, off, thickness, margin).sum())    # judged on the sample
+        if k > most:
+            plane, most = (nrm, off), k
+    if plane is not None:
+        best = _beyond_footprint(X, *plane, thickness, margin)
+    return best
+
+
+def _beyond_footprint(X, nrm, off, thickness, margin):
+    """Points within thickness of the plane (nrm, off) outside the hull of the rest's projection."""
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+    out = np.zeros(len(X), bool)
+    on = np.abs(X @ nrm - off) < thickness
     if on.all() or (~on).sum() < 10:
-        return none
-    e1 = np.cross(n[best], [1.0, 0.0, 0.0] if abs(n[best][0]) < 0.9 else [0.0, 1.0, 0.0])
+        return out
+    e1 = np.cross(nrm, [1.0, 0.0, 0.0] if abs(nrm[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n[best], e1)
-    uv = np.c_[X @ e1, X @ e2]
+    uv = np.c_[X @ e1, X @ np.cross(nrm, e1)]
     body = uv[~on]
     try:
         hull = Delaunay(body[ConvexHull(body).vertices])
     except QhullError:
-        return none
+        return out
     inside = hull.find_simplex(uv[on]) >= 0
     near = cKDTree(body).query(uv[on], distance_upper_bound=margin)[0] < margin
-    out = none.copy()
     out[np.flatnonzero(on)[~inside & ~near]] = True
     return out
 
