@@ -195,11 +195,11 @@ def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
 
 def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.Generator,
                  trials: int = 200, sample: int = 1500, candidates: int = 8) -> np.ndarray:
-    """Mask of the points of a floor the scan caught: of the planes holding the most points
-    (RANSAC scored on `sample` points; the best `candidates`, each refitted to its inliers),
-    the one with the most points within `thickness` that lie outside the footprint of
-    everything else (the convex hull of the other points projected onto it, grown by
-    `margin`), and those points. A foot's own flat sole lies inside its footprint and is
+    """Mask of the points of a floor the scan caught. Candidate planes (tangent planes of
+    `trials` random points of a `sample`-point subset) are counted by their inliers within
+    `thickness`; of the best `candidates` distinct ones, each refitted to its inliers, the one
+    with the most inliers outside the footprint of everything else (the convex hull of the
+    other points projected onto it, grown by `margin`) gives the floor: those points. A foot's own flat sole lies inside its footprint and is
     kept; so is all of a sole-only scan, whose walls span its outline."""
     P = X[rng.choice(len(X), min(len(X), sample), replace=False)]
     # candidate planes: the tangent planes of random sample points (the smallest axis of
