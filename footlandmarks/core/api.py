@@ -28,7 +28,7 @@ from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsampl
                        floor_points, point_cloud_normals, separate_parts, spatial_order,
                        subsample, vertex_normals)
 from .graph import build_graph, deform
-from .measurements import foot_measurements
+from .measurements import FRAME_NEEDS, foot_frame, foot_measurements
 from .options import Options
 from .partial import ONE_SIDED_SCALE, align_one_sided, flatness, looks_one_sided
 from .registration import Stage, fit_graph
@@ -193,6 +193,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "
                                      f"length ({100 * left:.0f}% of the scan: a leg the template "
                                      "lacks?) and was left out")
+            if floor_share:                # the restart saw the scan without its floor already
+                r.warnings.insert(0, _floor_warning(floor_share))
             r.seconds = time.perf_counter() - t_start
             return r
     to_world = nx.inverse().compose(T)
@@ -236,8 +238,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
     warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat)
     if floor_share:
-        warnings.insert(0, f"a floor the scan caught ({100 * floor_share:.0f}% of its points: a plane "
-                           "beyond the foot's outline) was left out")
+        warnings.insert(0, _floor_warning(floor_share))
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
@@ -342,6 +343,11 @@ def _without_floor(X, FX, normals, V, rng):
     return X[keep], _faces_within(FX, keep), None if normals is None else normals[keep], share
 
 
+def _floor_warning(share):
+    return (f"a floor the scan caught ({100 * share:.0f}% of its points: a plane beyond the "
+            "foot's outline) was left out")
+
+
 def _refuse_several_feet(Xn):
     """Raise InputError when the scan falls into two or more separate parts of a foot's size
     (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
@@ -361,7 +367,6 @@ def _above_template(Vw, names, Lw, Xw):
     are at least CROP_MIN_FRACTION of the scan (else None). Up is the template's foot frame
     (its landmarks: heel, toe 2, medial and lateral extremes, lower heel); a template without
     those landmarks is never cropped against."""
-    from .measurements import FRAME_NEEDS, foot_frame
     if not all(n in names for n in FRAME_NEEDS):
         return None
     up = foot_frame(dict(zip(names, Lw)), Vw).up

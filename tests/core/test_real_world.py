@@ -272,3 +272,25 @@ def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir):
     assert any("floor" in w for w in r.warnings)
     clean = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, **FAST)
     assert not any("floor" in w for w in clean.warnings)
+
+
+def test_a_scan_with_a_floor_and_a_leg_reports_both(template_5k, standard_dir):
+    """The floor is left out first, then the leg crop restarts the fit: the result must still
+    say that a floor was left out (the restart sees the scan without it)."""
+    from scipy.spatial import ConvexHull, Delaunay
+    from footlandmarks.core.rigid import weighted_similarity
+    V, F, lm = template_5k
+    X, truth = with_leg(standard_dir, "case_011", lm, 0.10)
+    names = list(lm)
+    T = weighted_similarity(np.array([lm[n] for n in names]), np.array([truth["landmarks"][n] for n in names]))
+    Xt = T.inverse().apply(X)
+    foot = T.inverse().apply(load_case(standard_dir, "case_011")[0].vertices)
+    rng = np.random.default_rng(0)
+    c, z0 = foot.mean(axis=0), foot[:, 2].min()
+    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, 5000), rng.uniform(c[1] - 0.12, c[1] + 0.12, 5000),
+               z0 - 0.001 + rng.normal(0.0, 3e-4, 5000)]
+    fl = fl[Delaunay(foot[ConvexHull(foot[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
+    r = predict_landmarks(V, lm, T.apply(np.vstack([Xt, fl])), template_faces=F)
+    assert any("floor" in w for w in r.warnings)
+    assert any("above the template's top" in w for w in r.warnings)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.0
