@@ -28,9 +28,10 @@ from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsampl
                        floor_points, point_cloud_normals, separate_parts, spatial_order,
                        subsample, vertex_normals)
 from .graph import build_graph, deform
+from .leg import above_with_leg
 from .measurements import FRAME_NEEDS, foot_frame, foot_measurements
 from .options import Options
-from .partial import ONE_SIDED_SCALE, align_one_sided, flatness, looks_one_sided
+from .partial import ONE_SIDED_SCALE, align_one_sided, flatness, looks_flat, looks_one_sided
 from .registration import Stage, fit_graph
 from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd,
                     pca_starts, symmetric_fit_score)
@@ -160,8 +161,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     t = time.perf_counter()
     report(0.0, "rigid alignment")
     flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
+    seems_one_sided = looks_one_sided(X, flat[1])
     one_sided = method == "graph" and (opts.one_sided == "on" or (
-        opts.one_sided == "auto" and looks_one_sided(*flat)))
+        opts.one_sided == "auto" and seems_one_sided))
     if not one_sided:        # a sole's contact patches (heel, ball) may lie apart: not two feet
         _refuse_several_feet(Xn)
     # the scan points pairing scan -> template in the polishes: one set, the same points in
@@ -180,6 +182,18 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     Xw = T.inverse().apply(Xn)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
         above = _above_template(Vw, names, Lw, Xw)
+        too_small = T.s <= _scale_limits(opts, False)[0] * 1.01
+        if ((above is not None or too_small) and scan_total is None and not seems_one_sided
+                and set(FRAME_NEEDS) <= set(names)):
+            # the first fit saw the leg as well, and with 15 cm or more of it that pose is
+            # wrong (along the leg, upside down; with 40 cm the scan's length is mostly leg,
+            # and the foot comes out at the smallest scale allowed): take the crop from the
+            # pose a template with a leg of its own finds (core.leg), when that one finds one
+            up = foot_frame(dict(zip(names, Ln)), Vn).up
+            legged = above_with_leg(Xn, Vn, up, CROP_MARGIN,
+                                    lambda A, B: _rigid_stage(A, B, opts, method, rng, polish)[:2], rng)
+            if _worth_cropping(legged):
+                above = legged
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
             # better pose); what the caller gave is left as it was
@@ -236,7 +250,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     if opts.snap_landmarks:
         LYd = _snap(LYd, target, Xw, FX)
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
-    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat)
+    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
+                         seems_one_sided)
     if floor_share:
         warnings.insert(0, _floor_warning(floor_share))
     landmarks_world = to_world.apply(LYd)
@@ -332,13 +347,14 @@ def _without_floor(X, FX, normals, V, rng):
     """(points, faces, normals, share): the scan without a floor it caught (geometry.floor_points:
     a plane's points beyond the foot's footprint), when that floor holds FLOOR_SHARE of the
     scan or more and what is left still looks like a whole foot (a sole-only scan's own sole
-    is never a floor); else the scan as it was and share 0."""
+    is never a floor: what is left of it is flat, and too sparse a rim for open_gap to judge);
+    else the scan as it was and share 0."""
     P = X[::max(1, len(X) // 5000)]
     spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
     floor = floor_points(X, FLOOR_THICKNESS * spacing, FLOOR_MARGIN * spacing, rng)
     share = float(floor.mean())
     keep = ~floor
-    if share < FLOOR_SHARE or looks_one_sided(flatness(X[keep]), flatness(V)):
+    if share < FLOOR_SHARE or looks_flat(flatness(X[keep]), flatness(V)):
         return X, FX, normals, 0.0
     return X[keep], _faces_within(FX, keep), None if normals is None else normals[keep], share
 
@@ -371,9 +387,13 @@ def _above_template(Vw, names, Lw, Xw):
         return None
     up = foot_frame(dict(zip(names, Lw)), Vw).up
     above = Xw @ up > float(np.max(Vw @ up)) + CROP_MARGIN
-    if above.mean() < CROP_MIN_FRACTION or (~above).sum() < max(100, len(Xw) // 3):
-        return None
-    return above
+    return above if _worth_cropping(above) else None
+
+
+def _worth_cropping(above) -> bool:
+    """A crop is taken when it holds CROP_MIN_FRACTION of the scan and leaves a foot (a third)."""
+    return (above is not None and above.mean() >= CROP_MIN_FRACTION
+            and (~above).sum() >= max(100, len(above) // 3))
 
 
 def _faces_within(FX, keep):
@@ -525,18 +545,19 @@ def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
             "near": near, "spacing": target.spacing}
 
 
-def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat) -> list[str]:
+def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
+              seems_one_sided) -> list[str]:
     out = _unit_warnings(V, X)
     flat_x, flat_t = flat
     if one_sided:
         out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
                    f"length, template {100 * flat_t:.0f}%): registered as a one-sided scan (only the "
                    "sole?). Landmarks it did not see are extrapolated; expect 5-10 mm errors there")
-    elif looks_one_sided(flat_x, flat_t):
+    elif seems_one_sided:
         out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
                    f"length, template {100 * flat_t:.0f}%): it looks like a partial scan (only the sole?), "
                    "but one_sided is off; expect large errors")
-    lo, hi = (ONE_SIDED_SCALE if one_sided else opts.scale_bounds) or (0.7, 1.45)
+    lo, hi = _scale_limits(opts, one_sided)
     if not lo * 1.01 <= T.s <= hi * 0.99:
         out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's length"
                    f"{' (the limit)' if opts.scale_bounds else ''}: is it a foot, and the right "
@@ -554,6 +575,11 @@ def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, fla
     if missing:
         out.append(f"{len(missing)} landmark(s) lie outside the scanned region: {', '.join(missing)}")
     return out
+
+
+def _scale_limits(opts, one_sided) -> tuple:
+    """The rigid scale's bounds (length-normalised), or where a free one looks wrong."""
+    return (ONE_SIDED_SCALE if one_sided else opts.scale_bounds) or (0.7, 1.45)
 
 
 def _unit_warnings(V, X) -> list[str]:

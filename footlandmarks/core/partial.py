@@ -29,7 +29,9 @@ from .rigid import bounded_similarity, clip_scale, cpd_rigid, pca_starts, symmet
 
 ONE_SIDED_SCALE = (0.8, 1.3)   # rigid scale after length normalisation: a sole's length says
                                # less about the foot's size than a whole scan's
-ONE_SIDED_FLATNESS = 0.5       # a scan this much flatter than the template saw one side only
+ONE_SIDED_FLATNESS = 0.5       # a scan this much flatter than the template ...
+ONE_SIDED_GAP = 45.0           # ... and open around its long axis by this much (open_gap) saw
+                               # one side only
 
 
 def flatness(P: np.ndarray) -> float:
@@ -42,8 +44,40 @@ def flatness(P: np.ndarray) -> float:
     return float(ext[2] / ext[0]) if ext[0] > 0 else 0.0
 
 
-def looks_one_sided(flat_scan: float, flat_template: float) -> bool:
-    """True when the scan (flatness() values) is much flatter than the template: it saw one side only."""
+def open_gap(P: np.ndarray, slices: int = 20) -> float:
+    """Median over cross-sections along the longest axis of the largest angular gap (degrees)
+    between the section's points seen from the section's centroid.
+
+    A surface seen from all sides is closed around its long axis: its sections are rings
+    (gaps of 2-26 degrees over the hard suite's whole feet, 2k to 30k points, and with
+    up to 60 cm of leg). A sole-only scan's sections are open trays (67-139 degrees). A long
+    leg makes a whole foot as flat by extents as a sole (both about 0.1), so flatness alone
+    cannot tell them apart; this can."""
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+    proj = (P - c) @ Vt.T
+    slices = max(1, min(slices, len(P) // 100))          # >= 100 points a section
+    lo, hi = np.percentile(proj[:, 0], [2, 98])
+    which = np.clip(((proj[:, 0] - lo) / max(hi - lo, 1e-12) * slices).astype(int), 0, slices - 1)
+    gaps = []
+    for i in range(slices):
+        q = proj[which == i, 1:]
+        if len(q) < 20:
+            continue
+        a = np.sort(np.arctan2(*(q - q.mean(axis=0)).T[::-1]))
+        gaps.append(np.degrees(np.max(np.diff(np.r_[a, a[0] + 2.0 * np.pi]))))
+    return float(np.median(gaps)) if gaps else 360.0
+
+
+def looks_one_sided(P: np.ndarray, flat_template: float) -> bool:
+    """True when the scan P saw one side only: much flatter than the template (flatness()), and
+    open, not closed around its long axis (a foot with a long leg is as flat, but closed)."""
+    return looks_flat(flatness(P), flat_template) and open_gap(P) > ONE_SIDED_GAP
+
+
+def looks_flat(flat_scan: float, flat_template: float) -> bool:
+    """True when the scan is much flatter (flatness() values) than the template: a sole, or
+    what is left of one, or a foot with a long leg."""
     return flat_scan < ONE_SIDED_FLATNESS * flat_template
 
 

@@ -239,6 +239,33 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert not any("above the template's top" in w for w in plain.warnings)
 
 
+@pytest.mark.parametrize("height", [0.25, 0.40])
+def test_a_scan_with_a_long_leg_is_cropped_from_a_legged_fit(template_5k, standard_dir, height):
+    """25 and 40 cm of leg: the template alone, aligned to foot and leg, lay along the leg or
+    upside down (295 and 377 mm off; the crop then cut the wrong part, or with 40 cm the scan
+    passed for a sole). A template given a leg of its own (core.leg) finds the foot."""
+    V, F, lm = template_5k
+    X, truth = with_leg(standard_dir, "case_004", lm, height)
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.0
+    assert any("above the template's top" in w for w in r.warnings)
+    assert not any("flatter" in w for w in r.warnings)
+
+
+def test_a_long_leg_is_not_taken_for_a_sole(template_2k, standard_dir):
+    """By its extents a foot with 40 cm of leg is as flat as a sole (thickness about a tenth
+    of its length); but it is closed around its long axis and a sole is open, so only the
+    sole is registered as one-sided."""
+    from footlandmarks.core.partial import flatness, looks_flat, looks_one_sided
+    V, F, lm = template_2k
+    legged, _ = with_leg(standard_dir, "case_004", lm, 0.40)
+    sole, _ = sole_only(standard_dir, "case_004", lm)
+    flat_t = flatness(V)
+    assert looks_flat(flatness(legged), flat_t) and looks_flat(flatness(sole), flat_t)
+    assert looks_one_sided(sole, flat_t)
+    assert not looks_one_sided(legged, flat_t)
+
+
 def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, standard_dir):
     """Both feet in one scan: one template straddled both (80-220 mm off, no warning); now a
     clear error. (Stray points are dust, not a part: test_stray_points_... still passes.)"""

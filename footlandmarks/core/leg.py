@@ -1,0 +1,67 @@
+"""Finding the foot in a scan that holds more leg than the template.
+
+A scan with 15 cm or more of leg above the ankle fools the rigid stage: the
+template alone, aligned by CPD to foot plus leg, lies along the leg or upside
+down (180-300 mm off), and a crop taken from that pose cuts the wrong part.
+Giving the template a leg of its own, a tube of points standing on its ankle
+opening, makes the likelier pose the true one: the scan's leg then has
+something to match. The tube's length must be about the scan's (a 40 cm tube
+against a 5 cm leg, or the other way round, fails), so a few lengths are
+tried and the one whose fit leaves the fewest unmatched points both ways (the
+trimmed symmetric distance) is kept. Only the crop comes from this pose; the
+landmarks still come from the template alone, fitted to what is left.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import MIRROR, even_subsample, normalizing_similarity
+from .rigid import symmetric_fit_score
+
+LEG_LENGTHS = (0.25, 0.5, 1.0, 1.5)   # tube lengths tried, in template lengths (~6-40 cm)
+LEG_POINTS = 3000                     # the template's share of the legged template
+RIM_BAND = 0.03                       # the ankle opening: template points this close (template
+                                      # lengths) to its top
+
+
+def with_leg(V: np.ndarray, up: np.ndarray, length: float, rng: np.random.Generator) -> np.ndarray:
+    """V (template points, normalised to unit length) with a tube of `length` standing on its
+    top, as densely sampled as V's own wall just below the top (so an even subset of the
+    legged template weighs the tube by its area, like the scan's leg)."""
+    h = V @ up
+    top = float(h.max())
+    rim = V[h > top - RIM_BAND]
+    c = rim.mean(axis=0) - (rim.mean(axis=0) @ up - top) * up
+    radial = (rim - c) - np.outer((rim - c) @ up, up)
+    r = float(np.median(np.linalg.norm(radial, axis=1)))
+    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    n = int(len(rim) * length / RIM_BAND)
+    th, z = rng.uniform(0.0, 2.0 * np.pi, n), rng.uniform(0.0, length, n)
+    return np.vstack([V, c + r * (np.outer(np.cos(th), a) + np.outer(np.sin(th), b)) + np.outer(z, up)])
+
+
+def above_with_leg(Xn: np.ndarray, Vn: np.ndarray, up: np.ndarray, margin: float, rigid, rng):
+    """Which of the scan points Xn (normalised) lie more than `margin` (template lengths) above
+    the template's top, in the pose found for the template given a leg; None if none do.
+
+    Vn: the template normalised to unit length; up: its up direction;
+    rigid(Xn, Yn) -> (T Yn -> Xn, mirrored?): the rigid stage to use.
+    """
+    Vs = Vn[even_subsample(Vn, LEG_POINTS, rng)]
+    best = None
+    for length in LEG_LENGTHS:
+        legged = with_leg(Vs, up, length, rng)
+        nl = normalizing_similarity(legged)      # its length is foot plus leg, like the scan's
+        Ln = nl.apply(legged)
+        T, mirrored = rigid(Xn, Ln)
+        M = MIRROR if mirrored else np.eye(3)
+        score = symmetric_fit_score(T.apply(Ln @ M.T), Xn)
+        if best is None or score < best[0]:
+            best = (score, T, M, nl)
+    _, T, M, nl = best
+    Xw = T.inverse().apply(Xn) @ M           # the scan in the legged template's own frame
+    top = float(np.max(nl.apply(Vs) @ up))
+    above = Xw @ up > top + margin * nl.s
+    return above if above.any() else None
