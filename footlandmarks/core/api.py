@@ -189,6 +189,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             # wrong (along the leg, upside down; with 40 cm the scan's length is mostly leg,
             # and the foot comes out at the smallest scale allowed): take the crop from the
             # pose a template with a leg of its own finds (core.leg), when that one finds one
+            report(0.05, "finding the foot below the leg")
             up = foot_frame(dict(zip(names, Ln)), Vn).up
             legged = above_with_leg(Xn, Vn, up, CROP_MARGIN,
                                     lambda A, B: _rigid_stage(A, B, opts, method, rng, polish)[:2], rng)

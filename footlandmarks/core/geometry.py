@@ -194,13 +194,15 @@ def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
 
 
 def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.Generator,
-                 trials: int = 200, sample: int = 1500, candidates: int = 8) -> np.ndarray:
+                 trials: int = 200, sample: int = 1500, candidates: int = 16) -> np.ndarray:
     """Mask of the points of a floor the scan caught. Candidate planes (tangent planes of
     `trials` random points of a `sample`-point subset) are counted by their inliers within
     `thickness`; of the best `candidates` distinct ones, each refitted to its inliers, the one
     with the most inliers outside the footprint of everything else (the convex hull of the
     other points projected onto it, grown by `margin`) gives the floor: those points. A foot's own flat sole lies inside its footprint and is
-    kept; so is all of a sole-only scan, whose walls span its outline."""
+    kept; so is all of a sole-only scan, whose walls span its outline. 16 candidates, not 8:
+    a floor of 10-11 % of the scan can rank below eight of the foot's own planes (2 of 4
+    such cases were missed with 8, none more with 24); about 1 ms each."""
     P = X[rng.choice(len(X), min(len(X), sample), replace=False)]
     # candidate planes: the tangent planes of random sample points (the smallest axis of
     # their 16 nearest sample points). A floor holding 13 % of the points is then a candidate

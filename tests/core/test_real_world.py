@@ -278,10 +278,12 @@ def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, stan
         predict_landmarks(V, lm, both, template_faces=F, **FAST)
 
 
-def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir):
+@pytest.mark.parametrize("n_floor", [5000, 750])
+def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir, n_floor):
     """A foot standing on a scanned floor (40 x 24 cm, the part under the foot occluded): the
     floor set the length normalisation and the rigid fit (99 mm here); now it is left out,
-    with a warning, and a clean scan's own flat sole is not taken for a floor."""
+    with a warning, and a clean scan's own flat sole is not taken for a floor. The sparse
+    floor (11 % of the scan) ranked below eight of the foot's own planes (8 candidates: missed)."""
     from scipy.spatial import ConvexHull, Delaunay
     from footlandmarks.core.rigid import weighted_similarity
     V, F, lm = template_2k
@@ -291,8 +293,8 @@ def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir):
     Xt = T.inverse().apply(m.vertices)                      # upright like the template
     rng = np.random.default_rng(0)
     c, z0 = Xt.mean(axis=0), Xt[:, 2].min()
-    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, 5000), rng.uniform(c[1] - 0.12, c[1] + 0.12, 5000),
-               z0 - 0.001 + rng.normal(0.0, 3e-4, 5000)]
+    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, n_floor), rng.uniform(c[1] - 0.12, c[1] + 0.12, n_floor),
+               z0 - 0.001 + rng.normal(0.0, 3e-4, n_floor)]
     fl = fl[Delaunay(Xt[ConvexHull(Xt[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
     r = predict_landmarks(V, lm, T.apply(np.vstack([Xt, fl])), template_faces=F, **FAST)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
