@@ -241,7 +241,7 @@ def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.
 
 def _beyond_footprint(X, nrm, off, thickness, margin):
     """Points within thickness of the plane (nrm, off) outside the hull of the rest's projection."""
-    from scipy.spatial import ConvexHull, Delaunay, QhullError
+    from scipy.spatial import ConvexHull, QhullError
     out = np.zeros(len(X), bool)
     on = np.abs(X @ nrm - off) < thickness
     if on.all() or (~on).sum() < 10:
@@ -251,12 +251,17 @@ def _beyond_footprint(X, nrm, off, thickness, margin):
     uv = np.c_[X @ e1, X @ np.cross(nrm, e1)]
     body = uv[~on]
     try:
-        hull = Delaunay(body[ConvexHull(body).vertices])
+        hull = ConvexHull(body)
     except QhullError:
         return out
-    inside = hull.find_simplex(uv[on]) >= 0
-    near = cKDTree(body).query(uv[on], distance_upper_bound=margin)[0] < margin
-    out[np.flatnonzero(on)[~inside & ~near]] = True
+    idx = np.flatnonzero(on)
+    # outside the hull: beyond one of its edge lines (the hull's own half-planes, cheaper
+    # than a triangulation); only those few need the distance to the body
+    outside = np.max(uv[idx] @ hull.equations[:, :2].T + hull.equations[:, 2], axis=1) > 0.0
+    idx = idx[outside]
+    if len(idx):
+        near = cKDTree(body).query(uv[idx], distance_upper_bound=margin)[0] < margin
+        out[idx[~near]] = True
     return out
 
 
