@@ -25,7 +25,7 @@ from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
 from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
-                       floor_points, point_cloud_normals, separate_parts, spatial_order,
+                       floor_plane, beyond_footprint, point_cloud_normals, separate_parts, spatial_order,
                        subsample, vertex_normals)
 from .graph import build_graph, deform
 from .leg import above_with_leg
@@ -345,19 +345,27 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
 
 
 def _without_floor(X, FX, normals, V, rng):
-    """(points, faces, normals, share): the scan without a floor it caught (geometry.floor_points:
+    """(points, faces, normals, share): the scan without a floor it caught (geometry.floor_plane:
     a plane's points beyond the foot's footprint), when that floor holds FLOOR_SHARE of the
     scan or more and what is left still looks like a whole foot (a sole-only scan's own sole
     is never a floor: what is left of it is flat, and too sparse a rim for open_gap to judge);
     else the scan as it was and share 0."""
     P = X[::max(1, len(X) // 5000)]
     spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
-    floor = floor_points(X, FLOOR_THICKNESS * spacing, FLOOR_MARGIN * spacing, rng)
-    share = float(floor.mean())
-    keep = ~floor
-    if share < FLOOR_SHARE or looks_flat(flatness(X[keep]), flatness(V)):
+    thickness = FLOOR_THICKNESS * spacing
+    plane = floor_plane(X, thickness, FLOOR_MARGIN * spacing, rng)
+    if plane is None:
         return X, FX, normals, 0.0
-    return X[keep], _faces_within(FX, keep), None if normals is None else normals[keep], share
+    floor = beyond_footprint(X, *plane, thickness, FLOOR_MARGIN * spacing)
+    if floor.mean() < FLOOR_SHARE or looks_flat(flatness(X[~floor]), flatness(V)):
+        return X, FX, normals, 0.0
+    # a floor it is: now all of its points beyond the footprint go. The margin that keeps a
+    # clean scan's own sole edge from looking like floor left a ring of floor round the
+    # foot, and the toes slid into it (toes 2-4 30 mm off on one case; 10 cases with a
+    # dense floor: 3.83 -> 2.94 mm mean, worst 11.0 -> 3.9)
+    keep = ~beyond_footprint(X, *plane, thickness, 0.0)
+    return (X[keep], _faces_within(FX, keep), None if normals is None else normals[keep],
+            1.0 - keep.mean())
 
 
 def _floor_warning(share):

@@ -193,16 +193,19 @@ def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
     return rank[labels]
 
 
-def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.Generator,
-                 trials: int = 200, sample: int = 1500, candidates: int = 16) -> np.ndarray:
-    """Mask of the points of a floor the scan caught. Candidate planes (tangent planes of
-    `trials` random points of a `sample`-point subset) are counted by their inliers within
-    `thickness`; of the best `candidates` distinct ones, each refitted to its inliers, the one
-    with the most inliers outside the footprint of everything else (the convex hull of the
-    other points projected onto it, grown by `margin`) gives the floor: those points. A foot's own flat sole lies inside its footprint and is
-    kept; so is all of a sole-only scan, whose walls span its outline. 16 candidates, not 8:
-    a floor of 10-11 % of the scan can rank below eight of the foot's own planes (2 of 4
-    such cases were missed with 8, none more with 24); about 1 ms each."""
+ONE_SIDE = 0.98     # a floor candidate: this share of the points off it lie on one side
+
+
+def floor_plane(X: np.ndarray, thickness: float, margin: float, rng: np.random.Generator,
+                trials: int = 200, sample: int = 1500, candidates: int = 16):
+    """(normal, offset) of the plane most likely to be a floor the scan caught, or None.
+    Candidate planes (tangent planes of `trials` random points of a `sample`-point subset)
+    are counted by their inliers within `thickness`; of the best `candidates` distinct ones,
+    each refitted to its inliers, the one with the most inliers beyond the footprint of
+    everything else (beyond_footprint with `margin`) wins. A foot's own flat sole lies
+    inside its footprint; so does all of a sole-only scan, whose walls span its outline.
+    16 candidates, not 8: a floor of 10-11 % of the scan can rank below eight of the foot's
+    own planes (2 of 4 such cases were missed with 8, none more with 24); about 1 ms each."""
     P = X[rng.choice(len(X), min(len(X), sample), replace=False)]
     # candidate planes: the tangent planes of random sample points (the smallest axis of
     # their 16 nearest sample points). A floor holding 13 % of the points is then a candidate
@@ -211,12 +214,17 @@ def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.
     _, nb = cKDTree(P).query(a, k=min(16, len(P)))
     Q = P[nb] - P[nb].mean(axis=1, keepdims=True)
     n = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q))[1][:, :, 0]
-    best = np.zeros(len(X), bool)
     d = np.einsum("ij,ij->i", n, a)
-    count = (np.abs(P @ n.T - d) < thickness).sum(axis=0)
+    h = P @ n.T - d
+    count = (np.abs(h) < thickness).sum(axis=0)
+    # a foot stands on its floor: all of the rest lies on one side of it. Such planes are
+    # judged first (a sparse floor ranked 17th by inliers alone, behind the foot's own)
+    above, below = (h > thickness).sum(axis=0), (h < -thickness).sum(axis=0)
+    one_sided = np.maximum(above, below) >= ONE_SIDE * np.maximum(above + below, 1)
+    order = np.lexsort((-count, ~one_sided))
     # the best few *distinct* planes: the runners-up of the top one are mostly itself, tilted
     picked = []
-    for c in np.argsort(-count, kind="stable"):
+    for c in order:
         if all(abs(n[c] @ n[q]) < 0.98 or abs(d[c] - d[q] * (n[c] @ n[q])) > thickness for q in picked):
             picked.append(c)
             if len(picked) == candidates:
@@ -231,16 +239,15 @@ def floor_points(X: np.ndarray, thickness: float, margin: float, rng: np.random.
             centre = Q.mean(axis=0)
             nrm = np.linalg.svd(Q - centre, full_matrices=False)[2][2]
             off = float(nrm @ centre)
-        k = int(_beyond_footprint(P, nrm, off, thickness, margin).sum())    # judged on the sample
+        k = int(beyond_footprint(P, nrm, off, thickness, margin).sum())    # judged on the sample
         if k > most:
             plane, most = (nrm, off), k
-    if plane is not None:
-        best = _beyond_footprint(X, *plane, thickness, margin)
-    return best
+    return plane
 
 
-def _beyond_footprint(X, nrm, off, thickness, margin):
-    """Points within thickness of the plane (nrm, off) outside the hull of the rest's projection."""
+def beyond_footprint(X, nrm, off, thickness, margin):
+    """Mask of the points within thickness of the plane (nrm, off) that lie outside the convex
+    hull of the other points' projection onto it, by more than margin from any of those."""
     from scipy.spatial import ConvexHull, QhullError
     out = np.zeros(len(X), bool)
     on = np.abs(X @ nrm - off) < thickness

@@ -5,6 +5,7 @@ import pytest
 from footlandmarks.core import predict_landmarks
 from footlandmarks.core.geometry import Similarity, rotation_about, sample_mesh_surface
 from footlandmarks.core.landmarks import landmark_error
+from footlandmarks.scan_defects import add_floor, add_leg
 from tests.conftest import load_case
 
 FAST = dict(stiffness_schedule=(0.01, 0.1, 1.0), iterations=5)
@@ -206,23 +207,9 @@ def test_real_left_and_right_scans_agree(data_dir):
 
 
 def with_leg(standard_dir, cid, template_landmarks, height):
-    """A footbench case with `height` (m) of leg added above its ankle: a cylinder of points
-    on the ankle opening's rim, about as dense as the foot's own surface."""
-    from footlandmarks.core.rigid import weighted_similarity
+    """A footbench case with `height` (m) of leg added above its ankle (scan_defects.add_leg)."""
     m, truth = load_case(standard_dir, cid)
-    names = list(template_landmarks)
-    T = weighted_similarity(np.array([template_landmarks[n] for n in names]),
-                            np.array([truth["landmarks"][n] for n in names]))
-    Xt = T.inverse().apply(m.vertices)                      # the case, upright like the template
-    top = Xt[:, 2].max()
-    rim = Xt[Xt[:, 2] > top - 0.005]
-    c = rim[:, :2].mean(axis=0)
-    r = np.median(np.linalg.norm(rim[:, :2] - c, axis=1))
-    rng = np.random.default_rng(0)
-    n = int(len(Xt) * 4.0 * height)
-    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(top, top + height, n)
-    leg = np.c_[c[0] + r * np.cos(th), c[1] + r * np.sin(th), z]
-    return T.apply(np.vstack([Xt, leg])), truth
+    return add_leg(m.vertices, truth["landmarks"], template_landmarks, height), truth
 
 
 def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard_dir):
@@ -278,25 +265,19 @@ def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, stan
         predict_landmarks(V, lm, both, template_faces=F, **FAST)
 
 
-@pytest.mark.parametrize("n_floor", [5000, 750])
-def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir, n_floor):
+@pytest.mark.parametrize("cid, n_floor", [("case_004", 5000), ("case_004", 750), ("case_009", 750),
+                                          ("case_000", 5000)])
+def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir, cid, n_floor):
     """A foot standing on a scanned floor (40 x 24 cm, the part under the foot occluded): the
-    floor set the length normalisation and the rigid fit (99 mm here); now it is left out,
-    with a warning, and a clean scan's own flat sole is not taken for a floor. The sparse
-    floor (11 % of the scan) ranked below eight of the foot's own planes (8 candidates: missed)."""
-    from scipy.spatial import ConvexHull, Delaunay
-    from footlandmarks.core.rigid import weighted_similarity
+    floor set the length normalisation and the rigid fit (99 mm for 004); now it is left
+    out, with a warning, and a clean scan's own flat sole is not taken for a floor. Sparse
+    floors (10-11 % of the scan) ranked below the foot's own planes (004 with 8 candidates,
+    009 until one-sided planes went first: missed); 000's dense one left a ring round the
+    toes, which slid into it, until the whole floor went."""
     V, F, lm = template_2k
-    m, truth = load_case(standard_dir, "case_004")
-    names = list(lm)
-    T = weighted_similarity(np.array([lm[n] for n in names]), np.array([truth["landmarks"][n] for n in names]))
-    Xt = T.inverse().apply(m.vertices)                      # upright like the template
-    rng = np.random.default_rng(0)
-    c, z0 = Xt.mean(axis=0), Xt[:, 2].min()
-    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, n_floor), rng.uniform(c[1] - 0.12, c[1] + 0.12, n_floor),
-               z0 - 0.001 + rng.normal(0.0, 3e-4, n_floor)]
-    fl = fl[Delaunay(Xt[ConvexHull(Xt[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
-    r = predict_landmarks(V, lm, T.apply(np.vstack([Xt, fl])), template_faces=F, **FAST)
+    m, truth = load_case(standard_dir, cid)
+    X = add_floor(m.vertices, truth["landmarks"], lm, n=n_floor)
+    r = predict_landmarks(V, lm, X, template_faces=F, **FAST)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
     assert any("floor" in w for w in r.warnings)
     clean = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, **FAST)
@@ -306,20 +287,35 @@ def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir, n_floor)
 def test_a_scan_with_a_floor_and_a_leg_reports_both(template_5k, standard_dir):
     """The floor is left out first, then the leg crop restarts the fit: the result must still
     say that a floor was left out (the restart sees the scan without it)."""
-    from scipy.spatial import ConvexHull, Delaunay
-    from footlandmarks.core.rigid import weighted_similarity
     V, F, lm = template_5k
     X, truth = with_leg(standard_dir, "case_011", lm, 0.10)
-    names = list(lm)
-    T = weighted_similarity(np.array([lm[n] for n in names]), np.array([truth["landmarks"][n] for n in names]))
-    Xt = T.inverse().apply(X)
-    foot = T.inverse().apply(load_case(standard_dir, "case_011")[0].vertices)
-    rng = np.random.default_rng(0)
-    c, z0 = foot.mean(axis=0), foot[:, 2].min()
-    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, 5000), rng.uniform(c[1] - 0.12, c[1] + 0.12, 5000),
-               z0 - 0.001 + rng.normal(0.0, 3e-4, 5000)]
-    fl = fl[Delaunay(foot[ConvexHull(foot[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
-    r = predict_landmarks(V, lm, T.apply(np.vstack([Xt, fl])), template_faces=F)
+    foot = load_case(standard_dir, "case_011")[0].vertices
+    r = predict_landmarks(V, lm, add_floor(X, truth["landmarks"], lm, foot=foot), template_faces=F)
     assert any("floor" in w for w in r.warnings)
     assert any("above the template's top" in w for w in r.warnings)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.0
+
+
+def test_the_added_defects_leave_the_foot_where_it_was(template_2k, standard_dir):
+    """scan_defects (behind the leg, floor and hole tests and tools/scan_defects.py) only adds
+    or removes points: the foot's own points stay put, a leg stands above the ankle, a floor
+    lies under the sole outside the footprint, a hole takes exactly the points in its ball
+    and leaves valid faces."""
+    from footlandmarks.scan_defects import cut_hole, upright
+    _, _, lm = template_2k
+    m, truth = load_case(standard_dir, "case_004")                 # a mesh case
+    X, g = m.vertices, truth["landmarks"]
+    Xt, _ = upright(X, g, lm)
+    legged, tilted = add_leg(X, g, lm, 0.2), add_leg(X, g, lm, 0.2, tilt_deg=25)
+    assert np.allclose(legged[:len(X)], X, atol=1e-12) and np.allclose(tilted[:len(X)], X, atol=1e-12)
+    leg_t, tilt_t = upright(legged[len(X):], g, lm)[0], upright(tilted[len(X):], g, lm)[0]
+    assert len(leg_t) > 0 and (leg_t[:, 2] >= Xt[:, 2].max() - 1e-9).all()
+    fwd = np.asarray(lm["toe2_tip"]) - np.asarray(lm["heel"])
+    assert (tilt_t.mean(axis=0) - leg_t.mean(axis=0)) @ fwd > 0      # leaning towards the toes
+    floored = add_floor(X, g, lm, n=2000)
+    floor_t = upright(floored[len(X):], g, lm)[0]
+    assert 0 < len(floor_t) < 2000 and np.all(np.abs(floor_t[:, 2] - (Xt[:, 2].min() - 0.001)) < 0.002)
+    P, F = cut_hole(X, m.faces, g["heel"], 0.03)
+    gone = np.linalg.norm(X - np.asarray(g["heel"]), axis=1) <= 0.03
+    assert len(P) == len(X) - gone.sum() > 0 and F.max() < len(P) and len(F) < len(m.faces)
+    assert np.linalg.norm(P - np.asarray(g["heel"]), axis=1).min() > 0.03

@@ -1,0 +1,70 @@
+"""Scanner defects added to footbench cases: more leg, a floor, a hole.
+
+footbench's targets are clean whole feet cut like the template. Real scans
+reach higher up the leg, stand on a floor, miss patches. These functions add
+such defects to a case (its ground truth is unchanged: the foot itself is not
+moved), so the tests and `tools/scan_defects.py` can measure what each does
+to the landmarks. Sizes are in metres, footbench's units.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .core.geometry import rotation_about
+from .core.rigid import weighted_similarity
+
+
+def upright(points: np.ndarray, truth_landmarks: dict, template_landmarks: dict):
+    """(points in the template's frame, Similarity template -> case): the case stood up like
+    the template (z up), by a similarity fitted on the true landmarks."""
+    names = list(template_landmarks)
+    T = weighted_similarity(np.array([template_landmarks[n] for n in names], float),
+                            np.array([truth_landmarks[n] for n in names], float))
+    return T.inverse().apply(points), T
+
+
+def add_leg(points, truth_landmarks, template_landmarks, height, tilt_deg=0.0, seed=0):
+    """The case with `height` of leg standing on its ankle opening: a tube of points on the
+    opening's rim (radius and centre from the top 5 mm), about as dense as the foot's own
+    surface, tilted `tilt_deg` towards the toes."""
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    top = Xt[:, 2].max()
+    rim = Xt[Xt[:, 2] > top - 0.005]
+    c = rim[:, :2].mean(axis=0)
+    r = np.median(np.linalg.norm(rim[:, :2] - c, axis=1))
+    rng = np.random.default_rng(seed)
+    n = int(len(Xt) * 4.0 * height)
+    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(top, top + height, n)
+    tube = np.c_[r * np.cos(th), r * np.sin(th), z - top]
+    if tilt_deg:
+        toe, heel = (np.asarray(template_landmarks[k], float) for k in ("toe2_tip", "heel"))
+        fwd = np.r_[(toe - heel)[:2], 0.0]
+        tube = tube @ rotation_about(np.cross([0.0, 0.0, 1.0], fwd), np.radians(tilt_deg)).T
+    return T.apply(np.vstack([Xt, tube + np.r_[c, top]]))
+
+
+def add_floor(points, truth_landmarks, template_landmarks, n=5000, seed=0, foot=None):
+    """The case standing on a 40 x 24 cm floor patch of `n` points (0.3 mm noise, 1 mm under
+    the sole), the part under the foot left out as the foot occludes it. foot: the points
+    that stand on it, when `points` hold more (a leg added first; default: all of them)."""
+    from scipy.spatial import ConvexHull, Delaunay
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    Ft = Xt if foot is None else T.inverse().apply(foot)
+    rng = np.random.default_rng(seed)
+    c, z0 = Ft.mean(axis=0), Ft[:, 2].min()
+    fl = np.c_[rng.uniform(c[0] - 0.2, c[0] + 0.2, n), rng.uniform(c[1] - 0.12, c[1] + 0.12, n),
+               z0 - 0.001 + rng.normal(0.0, 3e-4, n)]
+    fl = fl[Delaunay(Ft[ConvexHull(Ft[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
+    return T.apply(np.vstack([Xt, fl]))
+
+
+def cut_hole(points, faces, centre, radius):
+    """(points, faces) without everything within `radius` of `centre` (a patch the scanner
+    missed); faces keep only their triangles whose three corners remain (None stays None)."""
+    keep = np.linalg.norm(points - np.asarray(centre, float), axis=1) > radius
+    if faces is None:
+        return points[keep], None
+    new = np.cumsum(keep) - 1
+    ok = keep[faces].all(axis=1)
+    return points[keep], new[faces[ok]]
+

@@ -1,0 +1,100 @@
+"""What scanner defects do to the landmarks: more leg, a floor, a hole, on footbench cases.
+
+Adds one defect at a time to the first N cases of a suite (footlandmarks.scan_defects)
+and prints the landmark error (mean / median / max mm, failures > 15 mm) per setting,
+next to the clean cases, with the median seconds per case:
+
+    .venv/bin/python tools/scan_defects.py leg ../shared/footbench/standard --cases 10 \\
+        --heights 0.15,0.25,0.4 --tilts 0,25
+    .venv/bin/python tools/scan_defects.py floor ../shared/footbench/standard --cases 10 \\
+        --points 750,5000
+    .venv/bin/python tools/scan_defects.py hole ../shared/footbench/standard --cases 10 \\
+        --radius 0.03 --at heel,arch2,toe3_tip,lateral_extreme,medial_extreme
+
+Sizes in metres. A hole is cut around a true landmark; the table then also says how often
+that landmark was flagged as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
+applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from footlandmarks import scan_defects, suite  # noqa: E402
+from footlandmarks.bench import parse_overrides  # noqa: E402
+from footlandmarks.core import predict_landmarks  # noqa: E402
+from footlandmarks.core.landmarks import landmark_error  # noqa: E402
+
+
+def settings(a):
+    """[(label, make(mesh, truth_landmarks, template_landmarks) -> (points, faces), landmark)]."""
+    out = [("clean", lambda m, g, lm: (m.vertices, m.faces), None)]
+    if a.defect == "leg":
+        for h in _floats(a.heights):
+            for t in _floats(a.tilts):
+                out.append((f"leg {100 * h:.0f} cm, tilt {t:.0f} deg",
+                            lambda m, g, lm, h=h, t=t: (scan_defects.add_leg(m.vertices, g, lm, h, t), None),
+                            None))
+    elif a.defect == "floor":
+        for n in _floats(a.points):
+            out.append((f"floor of {int(n)} points",
+                        lambda m, g, lm, n=int(n): (scan_defects.add_floor(m.vertices, g, lm, n), None), None))
+    else:
+        for name in a.at.split(","):
+            out.append((f"hole r={100 * a.radius:.0f} cm at {name}",
+                        lambda m, g, lm, name=name: scan_defects.cut_hole(m.vertices, m.faces, g[name], a.radius),
+                        name))
+    return out
+
+
+def _floats(text):
+    return [float(x) for x in text.split(",")]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("defect", choices=["leg", "floor", "hole"])
+    ap.add_argument("suite")
+    ap.add_argument("--cases", type=int, default=10)
+    ap.add_argument("--heights", default="0.15,0.25,0.4", help="leg lengths above the ankle (m)")
+    ap.add_argument("--tilts", default="0,25", help="leg tilt towards the toes (degrees)")
+    ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
+    ap.add_argument("--radius", type=float, default=0.03, help="hole radius (m)")
+    ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
+    ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
+    a = ap.parse_args(argv)
+    overrides = parse_overrides(a.set)
+    V, lm = suite.source_template(a.suite, "5k")
+    rows = settings(a)
+    errors = {label: [] for label, _, _ in rows}
+    secs = {label: [] for label, _, _ in rows}
+    unseen = {label: 0 for label, _, _ in rows}
+    for cid, mesh, truth, to_mm in suite.iter_cases(a.suite, a.cases):
+        g = {k: np.asarray(v, float) for k, v in truth["landmarks"].items()}
+        for label, make, name in rows:
+            X, F = make(mesh, g, lm)
+            t = time.perf_counter()
+            r = predict_landmarks(V.vertices, lm, X, template_faces=V.faces, target_faces=F, **overrides)
+            secs[label].append(time.perf_counter() - t)
+            errors[label].append(landmark_error(r.landmarks, g, to_mm)[0])
+            unseen[label] += bool(name and not r.landmark_in_scan[name])
+        print(cid, "  ".join(f"{e[-1]:.2f}" for e in errors.values()), flush=True)
+    print(f"\n{'setting':34s} mean / median / max mm (fail)  s/case" + ("  flagged" if a.defect == "hole" else ""))
+    for label, _, name in rows:
+        e = np.array(errors[label])
+        line = (f"{label:34s} {e.mean():5.2f} / {np.median(e):5.2f} / {e.max():6.1f} ({int((e > 15).sum())})"
+                f"   {np.median(secs[label]):5.2f}")
+        if name:
+            line += f"   {unseen[label]}/{len(e)}"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
