@@ -54,6 +54,9 @@ FLOOR_MARGIN = 4.0                    # farther than this from the foot's footpr
 FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
 SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
 SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
+STRETCH_LIMITS = (0.5, 1.6)          # the fit's overall stretch of the template (singular values of
+                                     # its best affine map): both suites and the real scans 0.73-1.24;
+                                     # two touching feet under one template 1.9-3.0
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
                                       # this many scan spacings is past the scan's edge (_diagnostics)
 
@@ -251,6 +254,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     if opts.snap_landmarks:
         LYd = _snap(LYd, target, Xw, FX)
     diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
+    diag["stretch"] = _stretch(Vw, Yd)
     warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
     if floor_share:
@@ -577,6 +581,11 @@ def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, fla
     if diag["coverage"] < 0.6:
         out.append(f"the scan covers only {100 * diag['coverage']:.0f}% of the template (a partial "
                    "scan?); landmarks outside it are flagged")
+    lo_s, hi_s = float(diag["stretch"].min()), float(diag["stretch"].max())
+    if not STRETCH_LIMITS[0] <= lo_s <= hi_s <= STRETCH_LIMITS[1]:
+        out.append(f"the fit stretched the template {hi_s if hi_s > STRETCH_LIMITS[1] else lo_s:.1f}x "
+                   "along one axis: two feet side by side (touching?), or not a foot? Check the fit "
+                   "before trusting the landmarks")
     if diag["residual"] > 4.0 * diag["spacing"] + 0.004:
         out.append(f"the fit looks poor: median distance to the scan {diag['residual'] * unit:.3g} "
                    "(scan units), far above the scan's point spacing")
@@ -589,6 +598,13 @@ def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, fla
 def _scale_limits(opts, one_sided) -> tuple:
     """The rigid scale's bounds (length-normalised), or where a free one looks wrong."""
     return (ONE_SIDED_SCALE if one_sided else opts.scale_bounds) or (0.7, 1.45)
+
+
+def _stretch(Y0, Y1):
+    """Singular values of the affine map that best takes Y0 to Y1 (least squares): how much
+    the whole fit stretched the template along its main axes, rigid motion aside."""
+    A = np.linalg.lstsq(Y0 - Y0.mean(axis=0), Y1 - Y1.mean(axis=0), rcond=None)[0]
+    return np.linalg.svd(A, compute_uv=False)
 
 
 def _unit_warnings(V, X) -> list[str]:

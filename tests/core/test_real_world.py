@@ -265,6 +265,24 @@ def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, stan
         predict_landmarks(V, lm, both, template_faces=F, **FAST)
 
 
+def test_two_touching_feet_under_one_template_are_flagged(template_2k, standard_dir):
+    """Two feet side by side and touching are one part, so they are not refused; without the
+    leg crop (the paper preset) the template was stretched over both (111 mm off) with no
+    word of it. Now the fit's overall stretch (2-3x along one axis; clean scans 0.7-1.3)
+    gives a warning. A clean scan gets none."""
+    from footlandmarks.scan_defects import upright
+    V, F, lm = template_2k
+    a, ta = load_case(standard_dir, "case_004")
+    b, tb = load_case(standard_dir, "case_011")
+    Xa, Ta = upright(a.vertices, ta["landmarks"], lm)
+    Xb = upright(b.vertices, tb["landmarks"], lm)[0] * [1.0, -1.0, 1.0]      # a right foot
+    Xb += [0.0, Xa[:, 1].max() - Xb[:, 1].min(), Xa[:, 2].min() - Xb[:, 2].min()]
+    r = predict_landmarks(V, lm, Ta.apply(np.vstack([Xa, Xb])), template_faces=F, crop_leg=False, **FAST)
+    assert any("stretched the template" in w for w in r.warnings), r.warnings
+    clean = predict_landmarks(V, lm, a.vertices, template_faces=F, target_faces=a.faces, **FAST)
+    assert not any("stretched" in w for w in clean.warnings)
+
+
 @pytest.mark.parametrize("cid, n_floor", [("case_004", 5000), ("case_004", 750), ("case_009", 750),
                                           ("case_000", 5000)])
 def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir, cid, n_floor):
