@@ -20,24 +20,52 @@ from .rigid import symmetric_fit_score
 
 LEG_LENGTHS = (0.25, 0.5, 1.0, 1.5)   # tube lengths tried, in template lengths (~6-40 cm)
 LEG_POINTS = 3000                     # the template's share of the legged template
+LEG_WIDTH = 2.0                       # a leg's slices stay within this many ankle radii (legs of
+                                      # 15-60 cm, upright or tilted 30 deg: 0.36-0.66, the template's
+                                      # rounded top measuring wide; a calf is ~1.6 ankles wide; a
+                                      # second foot beside the first: 3.3)
 RIM_BAND = 0.03                       # the ankle opening: template points this close (template
                                       # lengths) to its top
+
+
+def ankle(V: np.ndarray, up: np.ndarray):
+    """(centre on the top, radius, number of points) of the template's ankle opening: its
+    points within RIM_BAND of its top along up."""
+    h = V @ up
+    top = float(h.max())
+    rim = V[h > top - RIM_BAND]
+    c = rim.mean(axis=0) - (rim.mean(axis=0) @ up - top) * up
+    return c, float(np.median(np.linalg.norm(_across(rim - c, up), axis=1))), len(rim)
+
+
+def _across(D, up):
+    return D - np.outer(D @ up, up)
+
+
+def leg_like(P: np.ndarray, up: np.ndarray, radius: float, slices: int = 8) -> bool:
+    """Whether P (points above a foot) is shaped like a leg along up: in slices across up,
+    the points stay within LEG_WIDTH ankle radii of the slice's centre (a leg, upright or
+    tilted, is a tube about as wide as the ankle; a second foot lying beside the first,
+    taken for a leg by a template stood on its side, spans a foot's length)."""
+    h = P @ up
+    edges = np.linspace(h.min(), h.max(), slices + 1)
+    spread = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        Q = P[(h >= lo) & (h <= hi)]
+        if len(Q) >= 20:
+            spread.append(np.percentile(np.linalg.norm(_across(Q - Q.mean(axis=0), up), axis=1), 90))
+    return bool(spread) and float(np.median(spread)) <= LEG_WIDTH * radius
 
 
 def with_leg(V: np.ndarray, up: np.ndarray, length: float, rng: np.random.Generator) -> np.ndarray:
     """V (template points, normalised to unit length) with a tube of `length` standing on its
     top, as densely sampled as V's own wall just below the top (so an even subset of the
     legged template weighs the tube by its area, like the scan's leg)."""
-    h = V @ up
-    top = float(h.max())
-    rim = V[h > top - RIM_BAND]
-    c = rim.mean(axis=0) - (rim.mean(axis=0) @ up - top) * up
-    radial = (rim - c) - np.outer((rim - c) @ up, up)
-    r = float(np.median(np.linalg.norm(radial, axis=1)))
+    c, r, n_rim = ankle(V, up)
     a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     a /= np.linalg.norm(a)
     b = np.cross(up, a)
-    n = int(len(rim) * length / RIM_BAND)
+    n = int(n_rim * length / RIM_BAND)
     th, z = rng.uniform(0.0, 2.0 * np.pi, n), rng.uniform(0.0, length, n)
     return np.vstack([V, c + r * (np.outer(np.cos(th), a) + np.outer(np.sin(th), b)) + np.outer(z, up)])
 
@@ -64,4 +92,6 @@ def above_with_leg(Xn: np.ndarray, Vn: np.ndarray, up: np.ndarray, margin: float
     Xw = T.inverse().apply(Xn) @ M           # the scan in the legged template's own frame
     top = float(np.max(nl.apply(Vs) @ up))
     above = Xw @ up > top + margin * nl.s
-    return above if above.any() else None
+    if not above.any() or not leg_like(Xw[above], up, ankle(nl.apply(Vs), up)[1]):
+        return None
+    return above

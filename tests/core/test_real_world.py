@@ -266,10 +266,11 @@ def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, stan
 
 
 def test_two_touching_feet_under_one_template_are_flagged(template_2k, standard_dir):
-    """Two feet side by side and touching are one part, so they are not refused; without the
-    leg crop (the paper preset) the template was stretched over both (111 mm off) with no
-    word of it. Now the fit's overall stretch (2-3x along one axis; clean scans 0.7-1.3)
-    gives a warning. A clean scan gets none."""
+    """Two feet side by side and touching are one part, so they are not refused; the template
+    was stretched over both (111 mm off without the leg crop, 265 with it, where the crop
+    cut part of the other foot off as a leg) with no word of it. Now the fit's overall
+    stretch (1.9-3x along one axis; clean scans 0.7-1.3) gives a warning. A clean scan
+    gets none."""
     from footlandmarks.scan_defects import upright
     V, F, lm = template_2k
     a, ta = load_case(standard_dir, "case_004")
@@ -277,7 +278,12 @@ def test_two_touching_feet_under_one_template_are_flagged(template_2k, standard_
     Xa, Ta = upright(a.vertices, ta["landmarks"], lm)
     Xb = upright(b.vertices, tb["landmarks"], lm)[0] * [1.0, -1.0, 1.0]      # a right foot
     Xb += [0.0, Xa[:, 1].max() - Xb[:, 1].min(), Xa[:, 2].min() - Xb[:, 2].min()]
-    r = predict_landmarks(V, lm, Ta.apply(np.vstack([Xa, Xb])), template_faces=F, crop_leg=False, **FAST)
+    both = Ta.apply(np.vstack([Xa, Xb]))
+    r = predict_landmarks(V, lm, both, template_faces=F, crop_leg=False, **FAST)
+    assert any("stretched the template" in w for w in r.warnings), r.warnings
+    # with the crop, the template given a leg stood on its side with the other foot as its
+    # leg; that "leg" is a foot wide, not a leg (core.leg.leg_like), so the warning stays
+    r = predict_landmarks(V, lm, both, template_faces=F, **FAST)
     assert any("stretched the template" in w for w in r.warnings), r.warnings
     clean = predict_landmarks(V, lm, a.vertices, template_faces=F, target_faces=a.faces, **FAST)
     assert not any("stretched" in w for w in clean.warnings)
