@@ -54,9 +54,9 @@ FLOOR_MARGIN = 4.0                    # farther than this from the foot's footpr
 FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
 SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
 SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
-STRETCH_LIMITS = (0.5, 1.6)          # the fit's overall stretch of the template (singular values of
-                                     # its best affine map): both suites and the real scans 0.73-1.24;
-                                     # two touching feet under one template 1.9-3.0
+STRETCH_LIMITS = (0.5, 1.6)           # the fit's overall stretch of the template (singular values of
+                                      # its best affine map): both suites and the real scans 0.70-1.29;
+                                      # two touching feet under one template 1.9-3.0
 BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
                                       # this many scan spacings is past the scan's edge (_diagnostics)
 

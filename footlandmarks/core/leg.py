@@ -8,8 +8,10 @@ opening, makes the likelier pose the true one: the scan's leg then has
 something to match. The tube's length must be about the scan's (a 40 cm tube
 against a 5 cm leg, or the other way round, fails), so a few lengths are
 tried and the one whose fit leaves the fewest unmatched points both ways (the
-trimmed symmetric distance) is kept. Only the crop comes from this pose; the
-landmarks still come from the template alone, fitted to what is left.
+trimmed symmetric distance) is kept. Only the crop comes from this pose, and
+only when what it cuts off is shaped like a leg (leg_like: a second foot
+touching the first can pass for one otherwise); the landmarks still come from
+the template alone, fitted to what is left.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from .geometry import MIRROR, even_subsample, normalizing_similarity
 from .rigid import symmetric_fit_score
 
 LEG_LENGTHS = (0.25, 0.5, 1.0, 1.5)   # tube lengths tried, in template lengths (~6-40 cm)
-LEG_POINTS = 3000                     # the template's share of the legged template
+LEG_POINTS = 3000                     # template points (an even subset) in the legged template
 LEG_WIDTH = 2.0                       # a leg's slices stay within this many ankle radii (legs of
                                       # 15-60 cm, upright or tilted 30 deg: 0.36-0.66, the template's
                                       # rounded top measuring wide; a calf is ~1.6 ankles wide; a

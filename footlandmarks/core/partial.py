@@ -50,7 +50,8 @@ def open_gap(P: np.ndarray, slices: int = 20) -> float:
 
     A surface seen from all sides is closed around its long axis: its sections are rings
     (gaps of 2-26 degrees over the hard suite's whole feet, 2k to 30k points, and with
-    up to 60 cm of leg). A sole-only scan's sections are open trays (67-139 degrees). A long
+    up to 60 cm of leg). A sole-only scan's sections are open trays (the hard suite's six:
+    66-134 degrees). A long
     leg makes a whole foot as flat by extents as a sole (both about 0.1), so flatness alone
     cannot tell them apart; this can."""
     c = P.mean(axis=0)
