@@ -201,11 +201,15 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
             # better pose); what the caller gave is left as it was
-            keep = ~above
-            # (a thinned mesh comes back as points here: a dense mesh with a leg loses its faces)
-            total = scan_total or len(X)
-            r = _predict(V, (names, L), X[keep], F, _faces_within(FX, keep), opts, method,
-                         lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1, total)
+            keep, source, source_faces = ~above, X, FX
+            if X_all is not X:
+                # X is a subset of a denser scan: crop that one (each point as its nearest in
+                # the subset), so the restart keeps its mesh, normals and measurements (on the
+                # subset alone a ball girth came out up to 22 mm off)
+                keep, source, source_faces = keep[cKDTree(X).query(X_all)[1]], X_all, FX_all
+            total = scan_total or len(source)
+            r = _predict(V, (names, L), source[keep], F, _faces_within(source_faces, keep), opts,
+                         method, lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1, total)
             if not any(w.startswith(CROP_WARNING) for w in r.warnings):     # the last crop says it
                 left = 1.0 - keep.sum() / total
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "

@@ -226,6 +226,21 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert not any("above the template's top" in w for w in plain.warnings)
 
 
+def test_a_dense_mesh_with_a_leg_keeps_its_mesh_through_the_crop(template_5k, standard_dir):
+    """A mesh denser than max_scan_points is registered on a subset; when a leg is cropped and
+    the fit restarts, the restart gets the cropped mesh, not the bare subset, so the
+    measurements still come from the mesh (on the subset's points the ball girth was 22 mm
+    off the same foot without a leg)."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_004")
+    plain = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+    X = add_leg(m.vertices, truth["landmarks"], lm, 0.10)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=m.faces, max_scan_points=3000)
+    assert any("above the template's top" in w for w in r.warnings)
+    for name in ("ball_girth", "instep_girth", "instep_height", "foot_length"):
+        assert abs(r.measurement_values[name] - plain.measurement_values[name]) < 0.005, name
+
+
 @pytest.mark.parametrize("height", [0.25, 0.40])
 def test_a_scan_with_a_long_leg_is_cropped_from_a_legged_fit(template_5k, standard_dir, height):
     """25 and 40 cm of leg: the template alone, aligned to foot and leg, lay along the leg or
