@@ -153,9 +153,18 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     X, FX, scan_normals = _thinned(X, FX, opts.max_scan_points, rng_thin)
     floor_share = 0.0
     if method == "graph" and opts.remove_floor:
-        X, FX, scan_normals, floor_share = _without_floor(X, FX, scan_normals, V, rng_floor)
-        if floor_share:                    # measure without the floor too
-            X_all, FX_all = X, FX
+        keep = _floor_kept(X, V, rng_floor)
+        if keep is not None:
+            floor_share = 1.0 - float(keep.mean())
+            if X_all is not X:             # a subset: the whole scan (measured on) loses the
+                                           # floor too, each point as its nearest in the subset
+                whole = keep[cKDTree(X).query(X_all)[1]]
+                X_all, FX_all = X_all[whole], _faces_within(FX_all, whole)
+                X, FX = X[keep], None
+            else:
+                X, FX = X[keep], _faces_within(FX, keep)
+                X_all, FX_all = X, FX
+            scan_normals = None if scan_normals is None else scan_normals[keep]
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -352,28 +361,26 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     return _thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 
-def _without_floor(X, FX, normals, V, rng):
-    """(points, faces, normals, share): the scan without a floor it caught (geometry.floor_plane:
-    a plane's points beyond the foot's footprint), when that floor holds FLOOR_SHARE of the
-    scan or more and what is left still looks like a whole foot (a sole-only scan's own sole
-    is never a floor: what is left of it is flat, and too sparse a rim for open_gap to judge);
-    else the scan as it was and share 0."""
+def _floor_kept(X, V, rng):
+    """Which scan points to keep when the scan caught a floor (geometry.floor_plane: a plane's
+    points beyond the foot's footprint) holding FLOOR_SHARE of it or more, and what is left
+    still looks like a whole foot (a sole-only scan's own sole is never a floor: what is
+    left of it is flat, and too sparse a rim for open_gap to judge); None when there is
+    none."""
     P = X[::max(1, len(X) // 5000)]
     spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
     thickness = FLOOR_THICKNESS * spacing
     plane = floor_plane(X, thickness, FLOOR_MARGIN * spacing, rng)
     if plane is None:
-        return X, FX, normals, 0.0
+        return None
     floor = beyond_footprint(X, *plane, thickness, FLOOR_MARGIN * spacing)
     if floor.mean() < FLOOR_SHARE or looks_flat(flatness(X[~floor]), flatness(V)):
-        return X, FX, normals, 0.0
+        return None
     # a floor it is: now all of its points beyond the footprint go. The margin that keeps a
     # clean scan's own sole edge from looking like floor left a ring of floor round the
     # foot, and the toes slid into it (toes 2-4 30 mm off on one case; 10 cases with a
     # dense floor: 3.83 -> 2.94 mm mean, worst 11.0 -> 3.9)
-    keep = ~beyond_footprint(X, *plane, thickness, 0.0)
-    return (X[keep], _faces_within(FX, keep), None if normals is None else normals[keep],
-            1.0 - keep.mean())
+    return ~beyond_footprint(X, *plane, thickness, 0.0)
 
 
 def _floor_warning(share):

@@ -226,17 +226,19 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert not any("above the template's top" in w for w in plain.warnings)
 
 
-def test_a_dense_mesh_with_a_leg_keeps_its_mesh_through_the_crop(template_5k, standard_dir):
-    """A mesh denser than max_scan_points is registered on a subset; when a leg is cropped and
-    the fit restarts, the restart gets the cropped mesh, not the bare subset, so the
-    measurements still come from the mesh (on the subset's points the ball girth was 22 mm
-    off the same foot without a leg)."""
+@pytest.mark.parametrize("defect", ["leg", "floor"])
+def test_a_dense_mesh_keeps_its_mesh_when_a_leg_or_floor_goes(template_5k, standard_dir, defect):
+    """A mesh denser than max_scan_points is registered on a subset; when a leg is cropped (the
+    fit restarts) or a floor left out, the whole mesh loses it too and is what the
+    measurements use (on the subset's points the ball girth was 22 mm off the same foot's
+    without the defect, instep heights 5 mm)."""
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, "case_004")
     plain = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
-    X = add_leg(m.vertices, truth["landmarks"], lm, 0.10)
+    g = truth["landmarks"]
+    X = add_leg(m.vertices, g, lm, 0.10) if defect == "leg" else add_floor(m.vertices, g, lm)
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=m.faces, max_scan_points=3000)
-    assert any("above the template's top" in w for w in r.warnings)
+    assert any(("above the template's top" if defect == "leg" else "floor") in w for w in r.warnings)
     for name in ("ball_girth", "instep_girth", "instep_height", "foot_length"):
         assert abs(r.measurement_values[name] - plain.measurement_values[name]) < 0.005, name
 
