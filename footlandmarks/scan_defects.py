@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.geometry import rotation_about
+from .core.geometry import faces_within, rotation_about
 from .core.rigid import weighted_similarity
 
 
@@ -62,9 +62,5 @@ def cut_hole(points, faces, centre, radius):
     """(points, faces) without everything within `radius` of `centre` (a patch the scanner
     missed); faces keep only their triangles whose three corners remain (None stays None)."""
     keep = np.linalg.norm(points - np.asarray(centre, float), axis=1) > radius
-    if faces is None:
-        return points[keep], None
-    new = np.cumsum(keep) - 1
-    ok = keep[faces].all(axis=1)
-    return points[keep], new[faces[ok]]
+    return points[keep], faces_within(faces, keep)
 

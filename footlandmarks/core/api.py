@@ -24,7 +24,8 @@ from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .errors import InputError
-from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, normalizing_similarity,
+from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, faces_within,
+                       normalizing_similarity,
                        floor_plane, beyond_footprint, point_cloud_normals, separate_parts, spatial_order,
                        subsample, vertex_normals)
 from .graph import build_graph, deform
@@ -87,6 +88,8 @@ class Result:
     warnings: list = field(default_factory=list)
     measurements: dict = field(default_factory=dict)   # name -> Measurement (core.measurements)
     in_scan_distance: float = float("nan")   # a landmark this close to the scan counts as seen
+    scan_kept: np.ndarray | None = None      # which of the target points were registered against
+                                             # (False: left out as a floor or a leg); None: all
 
     @property
     def landmarks(self) -> dict:
@@ -141,6 +144,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         raise InputError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
     V = validate.points(template_vertices, "template")
     X = validate.points(target_points, "target")
+    n_in = len(X)
     F = validate.faces(template_faces, len(V), "template")
     FX = validate.faces(target_faces, len(X), "target")
     names, L = validate.landmarks(template_landmarks)
@@ -150,6 +154,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     # settings change, so comparing two options compares the options, not two new draws
     rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor = _streams(opts.seed)
     X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
+    idx_all = np.arange(len(X))            # X_all's points among the caller's
     X, FX, scan_normals = _thinned(X, FX, opts.max_scan_points, rng_thin)
     floor_share = 0.0
     if method == "graph" and opts.remove_floor:
@@ -159,11 +164,11 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             if X_all is not X:             # a subset: the whole scan (measured on) loses the
                                            # floor too, each point as its nearest in the subset
                 whole = keep[cKDTree(X).query(X_all)[1]]
-                X_all, FX_all = X_all[whole], _faces_within(FX_all, whole)
+                X_all, FX_all, idx_all = X_all[whole], faces_within(FX_all, whole), idx_all[whole]
                 X, FX = X[keep], None
             else:
-                X, FX = X[keep], _faces_within(FX, keep)
-                X_all, FX_all = X, FX
+                X, FX = X[keep], faces_within(FX, keep)
+                X_all, FX_all, idx_all = X, FX, idx_all[keep]
             scan_normals = None if scan_normals is None else scan_normals[keep]
     timings = {}
 
@@ -217,7 +222,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 # subset alone a ball girth came out up to 22 mm off)
                 keep, source, source_faces = keep[cKDTree(X).query(X_all)[1]], X_all, FX_all
             total = scan_total or len(source)
-            r = _predict(V, (names, L), source[keep], F, _faces_within(source_faces, keep), opts,
+            r = _predict(V, (names, L), source[keep], F, faces_within(source_faces, keep), opts,
                          method, lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1, total)
             if not any(w.startswith(CROP_WARNING) for w in r.warnings):     # the last crop says it
                 left = 1.0 - keep.sum() / total
@@ -226,6 +231,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                      "lacks?) and was left out")
             if floor_share:                # the restart saw the scan without its floor already
                 r.warnings.insert(0, _floor_warning(floor_share))
+            inner = idx_all[keep]          # the restart's points among the caller's
+            r.scan_kept = _mask(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
             return r
     to_world = nx.inverse().compose(T)
@@ -294,7 +301,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         target_side=target_side, side_margin=float(margin), iterations=int(iterations),
         energy=float(energy), energy_trace=[float(e) for e in trace],
         seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
-        warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit))
+        warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit),
+        scan_kept=None if len(idx_all) == n_in else _mask(n_in, idx_all))
 
 
 # ----------------------------------------------------------------------------- stages
@@ -420,13 +428,10 @@ def _worth_cropping(above) -> bool:
             and (~above).sum() >= max(100, len(above) // 3))
 
 
-def _faces_within(FX, keep):
-    """The faces whose three vertices are all kept, re-indexed to the kept vertices (None if none)."""
-    if FX is None:
-        return None
-    new = np.cumsum(keep) - 1
-    ok = keep[FX].all(axis=1)
-    return new[FX[ok]] if ok.any() else None
+def _mask(n, idx):
+    out = np.zeros(n, bool)
+    out[idx] = True
+    return out
 
 
 def _thinned(X, FX, max_points, rng):

@@ -150,6 +150,16 @@ def subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(n, size=k, replace=False))
 
 
+def faces_within(F: np.ndarray | None, keep: np.ndarray) -> np.ndarray | None:
+    """The faces whose three vertices are all kept, re-indexed to the kept vertices (None if
+    none, or if F is None)."""
+    if F is None:
+        return None
+    new = np.cumsum(keep) - 1
+    ok = keep[F].all(axis=1)
+    return new[F[ok]] if ok.any() else None
+
+
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals of a triangle mesh (unit length; zero where undefined)."""
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from .api import Result, predict_landmarks, surface_distance, working_scan
 from .correspondences import TargetSurface
+from .geometry import faces_within
 from .errors import FootLandmarksError, InputError, LandmarkError
 from .measurements import foot_measurements
 from .options import Options
@@ -68,10 +69,10 @@ class MultiResult:
         best = self.best
         names = list(self.spread)
         P = np.array([self.consensus[n] for n in names])
-        X = np.asarray(target_points, float)
-        FX = np.asarray(target_faces) if target_faces is not None and len(target_faces) else None
+        X, FX = _registered_part(best, target_points, target_faces)
         # the same distance every Result reports (mesh, or tangent planes of a point cloud),
-        # against the scan as the registration saw it (a dense scan's subset)
+        # against the scan as the registration saw it (without a floor or leg it left out,
+        # a dense scan's subset)
         W, FW, NW = working_scan(X, FX, best.options)
         dist = surface_distance(P, TargetSurface.build(W, FW, normals=NW), W, FW)
         near = best.in_scan_distance
@@ -84,6 +85,15 @@ class MultiResult:
                        measurements=foot_measurements(lm, MX, MF) if best.measurements else {})
 
 
+def _registered_part(result: Result, target_points, target_faces=None):
+    """(points, faces) of the scan that result was registered against (Result.scan_kept)."""
+    X = np.asarray(target_points, float)
+    FX = np.asarray(target_faces) if target_faces is not None and len(target_faces) else None
+    if result.scan_kept is None:
+        return X, FX
+    return X[result.scan_kept], faces_within(FX, result.scan_kept)
+
+
 def fit_quality(result: Result, target_points: np.ndarray) -> float:
     """Symmetric surface distance of a fit: mean of the two median closest-point distances.
 
@@ -91,7 +101,9 @@ def fit_quality(result: Result, target_points: np.ndarray) -> float:
     spills beyond it) pays for it; medians, so stray scan points do not decide.
     """
     D = result.deformed_vertices
-    target_points = working_scan(target_points, None, result.options)[0]   # a dense scan's subset
+    # the scan as the registration saw it: a floor or leg it left out would decide the
+    # median of the scan -> fit distances (a 40 cm leg is 60 % of a scan); a dense scan's subset
+    target_points = working_scan(_registered_part(result, target_points)[0], None, result.options)[0]
     d1 = cKDTree(target_points).query(D)[0]
     d2 = cKDTree(D).query(target_points)[0]
     return 0.5 * (float(np.median(d1)) + float(np.median(d2)))

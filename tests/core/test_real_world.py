@@ -222,6 +222,8 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 3.5
     assert any("above the template's top" in w for w in r.warnings)
     assert np.array_equal(X, X0)
+    n_foot = len(load_case(standard_dir, "case_011")[0].vertices)    # the leg's points come after
+    assert r.scan_kept[:n_foot].mean() > 0.99 and r.scan_kept[n_foot:].mean() < 0.3
     plain = predict_landmarks(V, lm, X, template_faces=F, crop_leg=False)
     assert not any("above the template's top" in w for w in plain.warnings)
 
@@ -321,8 +323,10 @@ def test_a_floor_the_scan_caught_is_left_out(template_2k, standard_dir, cid, n_f
     r = predict_landmarks(V, lm, X, template_faces=F, **FAST)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
     assert any("floor" in w for w in r.warnings)
+    n = len(m.vertices)                            # the floor's points come after the foot's
+    assert r.scan_kept[:n].mean() > 0.99 and r.scan_kept[n:].mean() < 0.05
     clean = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, **FAST)
-    assert not any("floor" in w for w in clean.warnings)
+    assert not any("floor" in w for w in clean.warnings) and clean.scan_kept is None
 
 
 def test_a_scan_with_a_floor_and_a_leg_reports_both(template_5k, standard_dir):
