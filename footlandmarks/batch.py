@@ -128,6 +128,7 @@ def predict_file(templates: list, scan_path: str, options, keep: bool, combine: 
            "side": summ["side"], "side_margin": summ["side_margin"], "iterations": r.iterations,
            "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
            "energy": r.energy, "template": made["template"],
+           "left_out_points": 0 if r.scan_kept is None else int((~r.scan_kept).sum()),
            "combine": combine if len(templates) > 1 else "", "warnings": " | ".join(r.warnings)}
     for k, v in r.measurement_values.items():
         row[f"measure_{k}"] = v if v is not None else ""

@@ -14,6 +14,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import convert
 from .core import FootLandmarksError, predict_landmarks
+from .core.geometry import faces_within
 from .core.templates import Template, predict_with_templates
 from .core.landmarks import read_landmarks as read_landmark_file
 from .core.landmarks import write_landmarks_csv, write_landmarks_json
@@ -129,8 +130,17 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
     fit["footlandmarks_template"] = t.name
     fit["footlandmarks_target"] = target.name
     col["footlandmarks_target"] = target.name
+    left_out = None
+    if result.scan_kept is not None:
+        # what the registration left out (a floor, a leg), as a copy in world space, so the
+        # user sees it; the scan itself is not touched
+        gone = ~result.scan_kept
+        left_out = convert.object_from_numpy(f"{target.name}_left_out", X[gone],
+                                             faces_within(FX, gone), col)
+        left_out["footlandmarks_left_out_points"] = int(gone.sum())
+        left_out.display_type = 'WIRE'
     return {"collection": col, "empties": empties, "fit": fit, "result": result, "spread": spread,
-            "fit_quality": quality, "template": t.name}
+            "fit_quality": quality, "template": t.name, "left_out": left_out}
 
 
 def templates_in(collection_name: str, exclude) -> list:

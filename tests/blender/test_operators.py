@@ -51,6 +51,29 @@ def test_predict_on_real_data(scene_with_find):
     assert sorted(c.name for c in tmpl.children) == tmpl_children
 
 
+def test_what_was_left_out_is_shown_as_its_own_object(find_template, standard_dir):
+    """A scan with 10 cm of leg: the leg is left out of the registration, and the user sees
+    which points in a wireframe copy next to the results; the scan itself is untouched and a
+    clean scan gets no such object."""
+    from footlandmarks.scan_defects import add_leg
+    V, F, lm = find_template
+    tmpl = make_object("FIND_template", V, F)
+    annotate(tmpl, lm)
+    m, truth = load_case(standard_dir, "case_004")
+    X = add_leg(m.vertices, truth["landmarks"], lm, 0.10)
+    scan = make_object("legged", X, m.faces)                 # the leg as loose vertices
+    before = mesh_bytes(scan)
+    assert bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST) == {'FINISHED'}
+    left = bpy.data.objects.get("legged_left_out")
+    assert left is not None and left.users_collection[0].name.startswith("Landmarks legged")
+    n_leg = len(X) - len(m.vertices)
+    assert 0.7 * n_leg < len(left.data.vertices) == left["footlandmarks_left_out_points"] <= n_leg + 50
+    assert mesh_bytes(scan) == before
+    clean = make_object("clean", m.vertices, m.faces)
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=clean.name, **FAST)
+    assert bpy.data.objects.get("clean_left_out") is None
+
+
 def test_predict_twice_gives_two_results(scene_with_find):
     tmpl, scan, _ = scene_with_find
     bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
