@@ -208,6 +208,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             # pose a template with a leg of its own finds (core.leg), when that one finds one
             report(0.05, "finding the foot below the leg")
             up = foot_frame(dict(zip(names, Ln)), Vn).up
+            # both sides, as in the rigid stage: the template as given alone saves 1 s a leg
+            # scan but scored a little worse in two sweeps (ten cases x six legs: 3.06 vs 3.00
+            # mm mean; six right feet x six legs: 3.00 vs 2.93)
             legged = above_with_leg(Xn, Vn, up, CROP_MARGIN,
                                     lambda A, B: _rigid_stage(A, B, opts, method, rng, polish)[:2], rng)
             if _worth_cropping(legged):
