@@ -1,4 +1,4 @@
-"""Scanner defects added to footbench cases: more leg, a floor, a hole.
+"""Scanner defects added to footbench cases: more leg, a floor, a hole, noise.
 
 footbench's targets are clean whole feet cut like the template. Real scans
 reach higher up the leg, stand on a floor, miss patches. These functions add
@@ -64,3 +64,9 @@ def cut_hole(points, faces, centre, radius):
     keep = np.linalg.norm(points - np.asarray(centre, float), axis=1) > radius
     return points[keep], faces_within(faces, keep)
 
+
+
+def add_noise(points, sigma, seed=0):
+    """The points with isotropic Gaussian noise of `sigma` (per axis) added: a noisier scanner
+    (footbench's cases already carry 0.3 mm)."""
+    return points + np.random.default_rng(seed).normal(0.0, sigma, np.shape(points))

@@ -1,4 +1,4 @@
-"""What scanner defects do to the landmarks: more leg, a floor, a hole, on footbench cases.
+"""What scanner defects do to the landmarks: more leg, a floor, a hole, noise, on footbench cases.
 
 Adds one defect at a time to the first N cases of a suite (footlandmarks.scan_defects)
 and prints the landmark error (mean / median / max mm, failures > 15 mm) per setting,
@@ -10,6 +10,8 @@ next to the clean cases, with the median seconds per case:
         --points 750,5000
     .venv/bin/python tools/scan_defects.py hole ../shared/footbench/standard --cases 10 \\
         --radius 0.03 --at heel,arch2,toe3_tip,lateral_extreme,medial_extreme
+    .venv/bin/python tools/scan_defects.py noise ../shared/footbench/standard --cases 10 \\
+        --sigmas 0.001,0.002,0.003
 
 Sizes in metres. A hole is cut around a true landmark; the table then also says how often
 that landmark was flagged as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
@@ -45,6 +47,10 @@ def settings(a):
         for n in _floats(a.points):
             out.append((f"floor of {int(n)} points",
                         lambda m, g, lm, n=int(n): (scan_defects.add_floor(m.vertices, g, lm, n), None), None))
+    elif a.defect == "noise":
+        for sd in _floats(a.sigmas):
+            out.append((f"noise {1000 * sd:.1f} mm more",
+                        lambda m, g, lm, sd=sd: (scan_defects.add_noise(m.vertices, sd), m.faces), None))
     else:
         for name in a.at.split(","):
             out.append((f"hole r={100 * a.radius:.0f} cm at {name}",
@@ -59,13 +65,14 @@ def _floats(text):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("defect", choices=["leg", "floor", "hole"])
+    ap.add_argument("defect", choices=["leg", "floor", "hole", "noise"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", default="0.15,0.25,0.4", help="leg lengths above the ankle (m)")
     ap.add_argument("--tilts", default="0,25", help="leg tilt towards the toes (degrees)")
     ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
     ap.add_argument("--radius", type=float, default=0.03, help="hole radius (m)")
+    ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)

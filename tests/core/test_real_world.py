@@ -364,3 +364,5 @@ def test_the_added_defects_leave_the_foot_where_it_was(template_2k, standard_dir
     gone = np.linalg.norm(X - np.asarray(g["heel"]), axis=1) <= 0.03
     assert len(P) == len(X) - gone.sum() > 0 and F.max() < len(P) and len(F) < len(m.faces)
     assert np.linalg.norm(P - np.asarray(g["heel"]), axis=1).min() > 0.03
+    from footlandmarks.scan_defects import add_noise
+    assert abs(np.std(add_noise(X, 0.002) - X) - 0.002) < 2e-4
