@@ -23,10 +23,11 @@ def upright(points: np.ndarray, truth_landmarks: dict, template_landmarks: dict)
     return T.inverse().apply(points), T
 
 
-def add_leg(points, truth_landmarks, template_landmarks, height, tilt_deg=0.0, seed=0):
+def add_leg(points, truth_landmarks, template_landmarks, height, tilt_deg=0.0, seed=0, calf=1.0):
     """The case with `height` of leg standing on its ankle opening: a tube of points on the
     opening's rim (radius and centre from the top 5 mm), about as dense as the foot's own
-    surface, tilted `tilt_deg` towards the toes."""
+    surface, tilted `tilt_deg` towards the toes, widening to `calf` times the ankle's radius
+    30 cm up (a calf; 1 = a straight tube)."""
     Xt, T = upright(points, truth_landmarks, template_landmarks)
     top = Xt[:, 2].max()
     rim = Xt[Xt[:, 2] > top - 0.005]
@@ -35,7 +36,8 @@ def add_leg(points, truth_landmarks, template_landmarks, height, tilt_deg=0.0, s
     rng = np.random.default_rng(seed)
     n = int(len(Xt) * 4.0 * height)
     th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(top, top + height, n)
-    tube = np.c_[r * np.cos(th), r * np.sin(th), z - top]
+    rz = r * (1.0 + (calf - 1.0) * np.minimum((z - top) / 0.3, 1.0))
+    tube = np.c_[rz * np.cos(th), rz * np.sin(th), z - top]
     if tilt_deg:
         toe, heel = (np.asarray(template_landmarks[k], float) for k in ("toe2_tip", "heel"))
         fwd = np.r_[(toe - heel)[:2], 0.0]

@@ -40,8 +40,9 @@ def settings(a):
     if a.defect == "leg":
         for h in _floats(a.heights):
             for t in _floats(a.tilts):
-                out.append((f"leg {100 * h:.0f} cm, tilt {t:.0f} deg",
-                            lambda m, g, lm, h=h, t=t: (scan_defects.add_leg(m.vertices, g, lm, h, t), None),
+                out.append((f"leg {100 * h:.0f} cm, tilt {t:.0f} deg" + (f", calf {a.calf:g}x" if a.calf != 1 else ""),
+                            lambda m, g, lm, h=h, t=t: (scan_defects.add_leg(m.vertices, g, lm, h, t,
+                                                                             calf=a.calf), None),
                             None))
     elif a.defect == "floor":
         for n in _floats(a.points):
@@ -70,6 +71,8 @@ def main(argv=None):
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", default="0.15,0.25,0.4", help="leg lengths above the ankle (m)")
     ap.add_argument("--tilts", default="0,25", help="leg tilt towards the toes (degrees)")
+    ap.add_argument("--calf", type=float, default=1.0,
+                    help="leg radius 30 cm up, in ankle radii (1: a straight tube)")
     ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
     ap.add_argument("--radius", type=float, default=0.03, help="hole radius (m)")
     ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
