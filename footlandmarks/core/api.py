@@ -23,43 +23,28 @@ from scipy.spatial import cKDTree
 from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
+from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
 from .errors import InputError
-from .geometry import (MIRROR, Similarity, closest_points_on_mesh, even_subsample, faces_within,
-                       normalizing_similarity,
-                       floor_plane, beyond_footprint, point_cloud_normals, separate_parts, spatial_order,
-                       subsample, vertex_normals)
+from .geometry import (MIRROR, Similarity, even_subsample, faces_within, normalizing_similarity,
+                       point_cloud_normals, spatial_order, subsample, vertex_normals)
 from .graph import build_graph, deform
 from .leg import above_with_leg
 from .measurements import FRAME_NEEDS, foot_frame, foot_measurements
 from .options import Options
-from .partial import ONE_SIDED_SCALE, align_one_sided, flatness, looks_flat, looks_one_sided
+from .partial import ONE_SIDED_SCALE, align_one_sided, flatness, looks_one_sided
 from .registration import Stage, fit_graph
 from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd,
                     pca_starts, symmetric_fit_score)
+from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
+                           refuse_several_feet, thinned, worth_cropping)
 
 METHODS = ("graph", "icp", "cpd")
-SIDE_MARGIN = 1.0                    # side score (see _rigid_stage) below which the side is uncertain
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
 POLISH_SCAN_POINTS = 8000             # scan points pairing scan -> template in the ICP polishes and
                                       # side scores: a uniform subset of a denser scan (a 30k-point
                                       # scan then costs about what a 5k one does)
 SIDE_TRUST = 0.85                     # a point-cloud normal takes the template's side only where
                                       # the two lines agree this well (TargetSurface.orient_like)
-CROP_MARGIN = 0.08                    # scan points this far (template lengths, ~2 cm) above the
-                                      # template's top are a leg the template lacks ...
-CROP_MIN_FRACTION = 0.02              # ... and are left out when at least this share of the scan
-                                      # (footbench and the real scans: at most 0.4 %, all outliers)
-CROP_WARNING = "part of the scan lay above the template's top"
-FLOOR_THICKNESS = 2.0                 # a floor: a plane's points within this many spacings,
-FLOOR_MARGIN = 4.0                    # farther than this from the foot's footprint,
-FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
-SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
-SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
-STRETCH_LIMITS = (0.5, 1.6)           # the fit's overall stretch of the template (singular values of
-                                      # its best affine map): both suites and the real scans 0.70-1.29;
-                                      # two touching feet under one template 1.9-3.0
-BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies farther beside it than
-                                      # this many scan spacings is past the scan's edge (_diagnostics)
 
 
 @dataclass
@@ -155,10 +140,10 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor = _streams(opts.seed)
     X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
     idx_all = np.arange(len(X))            # X_all's points among the caller's
-    X, FX, scan_normals = _thinned(X, FX, opts.max_scan_points, rng_thin)
+    X, FX, scan_normals = thinned(X, FX, opts.max_scan_points, rng_thin)
     floor_share = 0.0
     if method == "graph" and opts.remove_floor:
-        keep = _floor_kept(X, V, rng_floor)
+        keep = floor_kept(X, V, rng_floor)
         if keep is not None:
             floor_share = 1.0 - float(keep.mean())
             if X_all is not X:             # a subset: the whole scan (measured on) loses the
@@ -182,7 +167,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and seems_one_sided))
     if not one_sided:        # a sole's contact patches (heel, ball) may lie apart: not two feet
-        _refuse_several_feet(Xn)
+        refuse_several_feet(Xn)
     # the scan points pairing scan -> template in the polishes: one set, the same points in
     # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
     polish = _polish_index(len(X), rng) if method != "icp" and not one_sided else None
@@ -198,8 +183,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
     Xw = T.inverse().apply(Xn)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
-        above = _above_template(Vw, names, Lw, Xw)
-        too_small = T.s <= _scale_limits(opts, False)[0] * 1.01
+        above = above_template(Vw, names, Lw, Xw)
+        too_small = T.s <= scale_limits(opts, False)[0] * 1.01
         if ((above is not None or too_small) and scan_total is None and not seems_one_sided
                 and set(FRAME_NEEDS) <= set(names)):
             # the first fit saw the leg as well, and with 15 cm or more of it that pose is
@@ -213,7 +198,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             # mm mean; six right feet x six legs: 3.00 vs 2.93)
             legged = above_with_leg(Xn, Vn, up, CROP_MARGIN,
                                     lambda A, B: _rigid_stage(A, B, opts, method, rng, polish)[:2], rng)
-            if _worth_cropping(legged):
+            if worth_cropping(legged):
                 above = legged
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
@@ -233,7 +218,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                      f"length ({100 * left:.0f}% of the scan: a leg the template "
                                      "lacks?) and was left out")
             if floor_share:                # the restart saw the scan without its floor already
-                r.warnings.insert(0, _floor_warning(floor_share))
+                r.warnings.insert(0, floor_warning(floor_share))
             inner = idx_all[keep]          # the restart's points among the caller's
             r.scan_kept = _mask(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
@@ -275,13 +260,13 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     t = time.perf_counter()
     report(0.95, "landmarks")
     if opts.snap_landmarks:
-        LYd = _snap(LYd, target, Xw, FX)
-    diag = _diagnostics(LYd, fit_pts, target, Xw, FX)
-    diag["stretch"] = _stretch(Vw, Yd)
-    warnings = _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
+        LYd = snap(LYd, target, Xw, FX)
+    diag = diagnostics(LYd, fit_pts, target, Xw, FX)
+    diag["stretch"] = stretch(Vw, Yd)
+    warnings = fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
     if floor_share:
-        warnings.insert(0, _floor_warning(floor_share))
+        warnings.insert(0, floor_warning(floor_share))
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
@@ -369,85 +354,13 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     opts = options or Options()
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
-    return _thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
-
-
-def _floor_kept(X, V, rng):
-    """Which scan points to keep when the scan caught a floor (geometry.floor_plane: a plane's
-    points beyond the foot's footprint) holding FLOOR_SHARE of it or more, and what is left
-    still looks like a whole foot (a sole-only scan's own sole is never a floor: what is
-    left of it is flat, and too sparse a rim for open_gap to judge); None when there is
-    none."""
-    P = X[::max(1, len(X) // 5000)]
-    spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
-    thickness = FLOOR_THICKNESS * spacing
-    plane = floor_plane(X, thickness, FLOOR_MARGIN * spacing, rng)
-    if plane is None:
-        return None
-    floor = beyond_footprint(X, *plane, thickness, FLOOR_MARGIN * spacing)
-    if floor.mean() < FLOOR_SHARE or looks_flat(flatness(X[~floor]), flatness(V)):
-        return None
-    # a floor it is: now all of its points beyond the footprint go. The margin that keeps a
-    # clean scan's own sole edge from looking like floor left a ring of floor round the
-    # foot, and the toes slid into it (toes 2-4 30 mm off on one case; 10 cases with a
-    # dense floor: 3.83 -> 2.94 mm mean, worst 11.0 -> 3.9)
-    return ~beyond_footprint(X, *plane, thickness, 0.0)
-
-
-def _floor_warning(share):
-    return (f"a floor the scan caught ({100 * share:.0f}% of its points: a plane beyond the "
-            "foot's outline) was left out")
-
-
-def _refuse_several_feet(Xn):
-    """Raise InputError when the scan falls into two or more separate parts of a foot's size
-    (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
-    off, with no other warning on two footbench cases side by side)."""
-    P = Xn[::max(1, len(Xn) // 5000)]            # a stride subset has the same parts
-    parts = np.bincount(separate_parts(P, SEPARATE_GAP))
-    big = parts[parts >= SEPARATE_SHARE * len(P)]
-    if len(big) >= 2:
-        shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
-        raise InputError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
-                         "two feet, or a foot and something else? Register one foot at a time "
-                         "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
-
-
-def _above_template(Vw, names, Lw, Xw):
-    """Which scan points lie more than CROP_MARGIN above the aligned template's top, when they
-    are at least CROP_MIN_FRACTION of the scan (else None). Up is the template's foot frame
-    (its landmarks: heel, toe 2, medial and lateral extremes, lower heel); a template without
-    those landmarks is never cropped against."""
-    if not all(n in names for n in FRAME_NEEDS):
-        return None
-    up = foot_frame(dict(zip(names, Lw)), Vw).up
-    above = Xw @ up > float(np.max(Vw @ up)) + CROP_MARGIN
-    return above if _worth_cropping(above) else None
-
-
-def _worth_cropping(above) -> bool:
-    """A crop is taken when it holds CROP_MIN_FRACTION of the scan and leaves a foot (a third)."""
-    return (above is not None and above.mean() >= CROP_MIN_FRACTION
-            and (~above).sum() >= max(100, len(above) // 3))
+    return thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 
 def _mask(n, idx):
     out = np.zeros(n, bool)
     out[idx] = True
     return out
-
-
-def _thinned(X, FX, max_points, rng):
-    """(points, faces, normals) the registration works on: the scan itself, or for a scan of
-    more than max_points points a uniform random subset of that many. A 300k-point scan
-    took 6 s, most of it in per-point work (normals, spacing, diagnostics) that a subset
-    does as well: the standard meshes resampled to 30k, 100k and 300k points scored alike.
-    A thinned mesh keeps its own (oriented) vertex normals, taken on the whole mesh."""
-    if max_points is None or len(X) <= max_points:
-        return X, FX, None
-    keep = subsample(len(X), max_points, rng)
-    normals = vertex_normals(X, FX)[keep] if FX is not None else None
-    return X[keep], None, normals
 
 
 def _polish_index(n, rng):
@@ -556,111 +469,3 @@ def _icp_baseline(Xn, Vn, rng):
 
 
 # ----------------------------------------------------------------------------- diagnostics
-
-def _diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
-    """Distances to the scan, which landmarks the scan saw, residual and coverage (working frame)."""
-    dist = surface_distance(LYd, target, Xw, FX)
-    d_fit, _, beside_fit = _offsets(fit_pts, target)
-    d_rev = cKDTree(fit_pts).query(Xw)[0]
-    # "near the scan": within a few times how far scan points are from the fit, and never
-    # tighter than the scan's own sampling
-    near = max(4.0 * float(np.median(d_rev)), 2.5 * target.spacing)
-    # and over it: a landmark past the scan's edge (a cut-off toe) can be as close as that,
-    # but its nearest scan point lies beside it (the edge), not below it along the normal
-    # (40 full scans: above 3 x the spacing at 1 of 480 landmarks as point clouds, none as
-    # meshes; the cut-off big and second toe tips of 20 cut scans: 2.7 x or more, median 4-5 x)
-    beside = BESIDE_LIMIT * target.spacing
-    over = _offsets(LYd, target)[2] <= beside
-    covered = (d_fit <= near) & (beside_fit <= beside)
-    return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
-            "residual": float(np.median(d_fit)), "coverage": float(np.mean(covered)),
-            "near": near, "spacing": target.spacing}
-
-
-def _warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
-              seems_one_sided) -> list[str]:
-    out = _unit_warnings(V, X)
-    flat_x, flat_t = flat
-    if one_sided:
-        out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
-                   f"length, template {100 * flat_t:.0f}%): registered as a one-sided scan (only the "
-                   "sole?). Landmarks it did not see are extrapolated; expect 5-10 mm errors there")
-    elif seems_one_sided:
-        out.append(f"the scan is much flatter than the template (thickness {100 * flat_x:.0f}% of its "
-                   f"length, template {100 * flat_t:.0f}%): it looks like a partial scan (only the sole?), "
-                   "but one_sided is off; expect large errors")
-    lo, hi = _scale_limits(opts, one_sided)
-    if not lo * 1.01 <= T.s <= hi * 0.99:
-        out.append(f"after unit normalisation the scan is {T.s:.2f}x the template's length"
-                   f"{' (the limit)' if opts.scale_bounds else ''}: is it a foot, and the right "
-                   "template? Check the fit before trusting the landmarks")
-    if opts.side == "auto" and np.isfinite(margin) and margin < SIDE_MARGIN:
-        out.append(f"left/right is uncertain (side score {margin:.2f}); took the "
-                   f"{'mirrored' if mirrored else 'same'} side. Set the side if you know it")
-    if diag["coverage"] < 0.6:
-        out.append(f"the scan covers only {100 * diag['coverage']:.0f}% of the template (a partial "
-                   "scan?); landmarks outside it are flagged")
-    lo_s, hi_s = float(diag["stretch"].min()), float(diag["stretch"].max())
-    if not STRETCH_LIMITS[0] <= lo_s <= hi_s <= STRETCH_LIMITS[1]:
-        out.append(f"the fit stretched the template {hi_s if hi_s > STRETCH_LIMITS[1] else lo_s:.1f}x "
-                   "along one axis: two feet side by side (touching?), or not a foot? Check the fit "
-                   "before trusting the landmarks")
-    if diag["residual"] > 4.0 * diag["spacing"] + 0.004:
-        out.append(f"the fit looks poor: median distance to the scan {diag['residual'] * unit:.3g} "
-                   "(scan units), far above the scan's point spacing")
-    missing = [n for n, ok in zip(names, diag["in_scan"]) if not ok]
-    if missing:
-        out.append(f"{len(missing)} landmark(s) lie outside the scanned region: {', '.join(missing)}")
-    return out
-
-
-def _scale_limits(opts, one_sided) -> tuple:
-    """The rigid scale's bounds (length-normalised), or where a free one looks wrong."""
-    return (ONE_SIDED_SCALE if one_sided else opts.scale_bounds) or (0.7, 1.45)
-
-
-def _stretch(Y0, Y1):
-    """Singular values of the affine map that best takes Y0 to Y1 (least squares): how much
-    the whole fit stretched the template along its main axes, rigid motion aside."""
-    A = np.linalg.lstsq(Y0 - Y0.mean(axis=0), Y1 - Y1.mean(axis=0), rcond=None)[0]
-    return np.linalg.svd(A, compute_uv=False)
-
-
-def _unit_warnings(V, X) -> list[str]:
-    size_t = float(np.linalg.norm(V.max(0) - V.min(0)))
-    size_x = float(np.linalg.norm(X.max(0) - X.min(0)))
-    ratio = size_x / size_t
-    for factor, label in ((1000.0, "metres vs millimetres"), (100.0, "metres vs centimetres"),
-                          (10.0, "centimetres vs millimetres")):
-        if 0.5 * factor < ratio < 2.0 * factor or 0.5 / factor < ratio < 2.0 / factor:
-            return [f"the scan is about {ratio if ratio > 1 else 1 / ratio:.0f}x "
-                    f"{'larger' if ratio > 1 else 'smaller'} than the template ({label}?); "
-                    "handled, and results are in the scan's units"]
-    return []
-
-
-def surface_distance(P, target: TargetSurface, Xw, FX):
-    """Distance of P to the scan Xw (mesh when FX is given, else its tangent planes nearby)."""
-    if FX is not None:
-        return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[1]
-    d, dn, tangential = _offsets(P, target)
-    # within the local sample spacing the tangent plane is the better surface estimate
-    return np.where(tangential < 2.0 * target.spacing, dn, d)
-
-
-def _offsets(P, target: TargetSurface):
-    """(distance, offset along the normal, offset beside it) of P from its nearest scan point.
-
-    The last is small over the scanned surface (at most about the point spacing) and
-    large past the scan's edge, where the nearest point lies beside P, not below it."""
-    d, j = target.tree.query(P)
-    dn = np.abs(np.einsum("ij,ij->i", P - target.points[j], target.normals[j]))
-    return d, dn, np.sqrt(np.maximum(d * d - dn * dn, 0.0))
-
-
-def _snap(P, target: TargetSurface, Xw, FX):
-    if FX is not None:
-        return closest_points_on_mesh(Xw, FX, P, tree=target.tree)[0]
-    d, j = target.tree.query(P)
-    nrm = target.normals[j]
-    return P - np.einsum("ij,ij->i", P - Xw[j], nrm)[:, None] * nrm

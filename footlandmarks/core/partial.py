@@ -54,6 +54,8 @@ def open_gap(P: np.ndarray, slices: int = 20) -> float:
     66-134 degrees). A long
     leg makes a whole foot as flat by extents as a sole (both about 0.1), so flatness alone
     cannot tell them apart; this can."""
+    if len(P) < 200:
+        return 360.0             # too few points to tell a ring from a tray: open (flatness decides)
     c = P.mean(axis=0)
     _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
     proj = (P - c) @ Vt.T

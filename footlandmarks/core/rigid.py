@@ -292,16 +292,21 @@ def cpd_affine(X: np.ndarray, Y: np.ndarray, w: float = 0.1, max_iter: int = 50,
         P, obj = posterior(TY, X32, sigma2, w)
         Pt1, P1 = P.sum(axis=0, dtype=np.float64), P.sum(axis=1, dtype=np.float64)
         Np = float(P1.sum())
+        if not Np > 1e-12:
+            break                       # every point went to the outlier term: keep the last map
         mu_x, mu_y = Pt1 @ X / Np, P1 @ Y / Np
         Xh, Yh = X - mu_x, Y - mu_y
         XPY = Xh.T @ (P.T @ Yh.astype(np.float32)).astype(np.float64)
         YPY = (Yh * P1[:, None]).T @ Yh
-        if ridge > 0:
-            s = np.sqrt(np.trace(XPY.T @ XPY)) / max(np.trace(YPY), 1e-12)
-            lam = ridge * np.trace(YPY) / D
-            B = (XPY + lam * s * _nearest_rotation(XPY)) @ np.linalg.inv(YPY + lam * np.eye(D))
-        else:
-            B = XPY @ np.linalg.inv(YPY)
+        try:
+            if ridge > 0:
+                s = np.sqrt(np.trace(XPY.T @ XPY)) / max(np.trace(YPY), 1e-12)
+                lam = ridge * np.trace(YPY) / D
+                B = (XPY + lam * s * _nearest_rotation(XPY)) @ np.linalg.inv(YPY + lam * np.eye(D))
+            else:
+                B = XPY @ np.linalg.inv(YPY)
+        except np.linalg.LinAlgError:
+            break                       # a degenerate (flat or linear) moving set fixes no affine map
         t = mu_x - B @ mu_y
         xPx = float(np.sum(Pt1 * np.sum(Xh * Xh, axis=1)))
         sigma2 = max((xPx - float(np.trace(XPY @ B.T))) / (Np * D), 1e-10)

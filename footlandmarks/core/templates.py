@@ -18,8 +18,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .api import Result, predict_landmarks, surface_distance, working_scan
+from .api import Result, predict_landmarks, working_scan
 from .correspondences import TargetSurface
+from .diagnostics import surface_distance
 from .geometry import faces_within
 from .errors import FootLandmarksError, InputError, LandmarkError
 from .measurements import foot_measurements

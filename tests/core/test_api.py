@@ -150,12 +150,12 @@ def test_thinning_keeps_each_kept_vertex_its_whole_mesh_normal(template_2k):
     """A mesh above max_scan_points becomes a point subset that carries the normals of the
     whole mesh (oriented, unlike normals estimated from the subset); below the cap the scan
     is passed through as it is."""
-    from footlandmarks.core import api
+    from footlandmarks.core import scan_cleanup
     from footlandmarks.core.geometry import vertex_normals
     V, F, _ = template_2k
-    same = api._thinned(V, F, len(V), np.random.default_rng(0))
+    same = scan_cleanup.thinned(V, F, len(V), np.random.default_rng(0))
     assert same[0] is V and same[1] is F and same[2] is None
-    P, faces, N = api._thinned(V, F, 500, np.random.default_rng(0))
+    P, faces, N = scan_cleanup.thinned(V, F, 500, np.random.default_rng(0))
     assert faces is None and len(P) == len(N) == 500
     rows = {tuple(v): i for i, v in enumerate(V)}
     whole = vertex_normals(V, F)

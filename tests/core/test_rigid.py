@@ -100,3 +100,18 @@ def test_posterior_has_no_denormals_and_keeps_its_sums():
         assert not np.any((P > 0) & (P < tiny))
         col = P.sum(axis=0, dtype=np.float64)
         assert np.all(col <= 1.0 + 1e-5) and np.all(col[:100] > 0.5)
+
+
+def test_affine_cpd_survives_degenerate_sets():
+    """A moving set on a line fixes no affine map, and a target far from it leaves every
+    point to the outlier term: the affine CPD stops with the last map instead of raising
+    (a fuzzed 24-point scan hit the division by zero once the one-sided test stopped taking
+    such sets for soles)."""
+    from footlandmarks.core.rigid import cpd_affine
+    rng = np.random.default_rng(0)
+    line = np.c_[np.linspace(0, 1, 30), np.zeros(30), np.zeros(30)]
+    A, s2, _ = cpd_affine(rng.normal(size=(40, 3)), line, w=0.1, max_iter=10)
+    assert np.all(np.isfinite(A.A)) and np.isfinite(s2)
+    far = rng.normal(size=(40, 3)) + 1e6
+    A, _, _ = cpd_affine(far, rng.normal(size=(30, 3)), w=0.5, max_iter=5, sigma2=1e-6)
+    assert np.all(np.isfinite(A.A)) and np.all(np.isfinite(A.t))

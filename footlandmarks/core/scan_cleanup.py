@@ -1,0 +1,101 @@
+"""What a scan may hold besides the one foot to register, and what to do about it.
+
+More points than the registration needs (a dense scan is thinned to a uniform subset), a
+floor it caught (left out), a second foot (refused with a clear error), more leg than the
+template has (found here, cropped by the api, which restarts the fit). Each threshold was
+measured against the standard and hard footbench suites and the real scans (none of them
+triggers any of this) and against the defects of tools/scan_defects.py
+(docs/method-notes.md, docs/benchmarks.md "Scanner defects").
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import InputError
+from .geometry import beyond_footprint, floor_plane, separate_parts, subsample, vertex_normals
+from .measurements import FRAME_NEEDS, foot_frame
+from .partial import flatness, looks_flat
+
+CROP_MARGIN = 0.08                    # scan points this far (template lengths, ~2 cm) above the
+                                      # template's top are a leg the template lacks ...
+CROP_MIN_FRACTION = 0.02              # ... and are left out when at least this share of the scan
+                                      # (footbench and the real scans: at most 0.4 %, all outliers)
+CROP_WARNING = "part of the scan lay above the template's top"
+FLOOR_THICKNESS = 2.0                 # a floor: a plane's points within this many spacings,
+FLOOR_MARGIN = 4.0                    # farther than this from the foot's footprint,
+FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
+SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
+SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
+
+
+def thinned(X, FX, max_points, rng):
+    """(points, faces, normals) the registration works on: the scan itself, or for a scan of
+    more than max_points points a uniform random subset of that many. A 300k-point scan
+    took 6 s, most of it in per-point work (normals, spacing, diagnostics) that a subset
+    does as well: the standard meshes resampled to 30k, 100k and 300k points scored alike.
+    A thinned mesh keeps its own (oriented) vertex normals, taken on the whole mesh."""
+    if max_points is None or len(X) <= max_points:
+        return X, FX, None
+    keep = subsample(len(X), max_points, rng)
+    normals = vertex_normals(X, FX)[keep] if FX is not None else None
+    return X[keep], None, normals
+
+
+def floor_kept(X, V, rng):
+    """Which scan points to keep when the scan caught a floor (geometry.floor_plane: a plane's
+    points beyond the foot's footprint) holding FLOOR_SHARE of it or more, and what is left
+    still looks like a whole foot (a sole-only scan's own sole is never a floor: what is
+    left of it is flat, and too sparse a rim for open_gap to judge); None when there is
+    none."""
+    P = X[::max(1, len(X) // 5000)]
+    spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
+    thickness = FLOOR_THICKNESS * spacing
+    plane = floor_plane(X, thickness, FLOOR_MARGIN * spacing, rng)
+    if plane is None:
+        return None
+    floor = beyond_footprint(X, *plane, thickness, FLOOR_MARGIN * spacing)
+    if floor.mean() < FLOOR_SHARE or looks_flat(flatness(X[~floor]), flatness(V)):
+        return None
+    # a floor it is: now all of its points beyond the footprint go. The margin that keeps a
+    # clean scan's own sole edge from looking like floor left a ring of floor round the
+    # foot, and the toes slid into it (toes 2-4 30 mm off on one case; 10 cases with a
+    # dense floor: 3.83 -> 2.94 mm mean, worst 11.0 -> 3.9)
+    return ~beyond_footprint(X, *plane, thickness, 0.0)
+
+
+def floor_warning(share):
+    return (f"a floor the scan caught ({100 * share:.0f}% of its points: a plane beyond the "
+            "foot's outline) was left out")
+
+
+def refuse_several_feet(Xn):
+    """Raise InputError when the scan falls into two or more separate parts of a foot's size
+    (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
+    off, with no other warning on two footbench cases side by side)."""
+    P = Xn[::max(1, len(Xn) // 5000)]            # a stride subset has the same parts
+    parts = np.bincount(separate_parts(P, SEPARATE_GAP))
+    big = parts[parts >= SEPARATE_SHARE * len(P)]
+    if len(big) >= 2:
+        shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
+        raise InputError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
+                         "two feet, or a foot and something else? Register one foot at a time "
+                         "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
+
+
+def above_template(Vw, names, Lw, Xw):
+    """Which scan points lie more than CROP_MARGIN above the aligned template's top, when they
+    are at least CROP_MIN_FRACTION of the scan (else None). Up is the template's foot frame
+    (its landmarks: heel, toe 2, medial and lateral extremes, lower heel); a template without
+    those landmarks is never cropped against."""
+    if not all(n in names for n in FRAME_NEEDS):
+        return None
+    up = foot_frame(dict(zip(names, Lw)), Vw).up
+    above = Xw @ up > float(np.max(Vw @ up)) + CROP_MARGIN
+    return above if worth_cropping(above) else None
+
+
+def worth_cropping(above) -> bool:
+    """A crop is taken when it holds CROP_MIN_FRACTION of the scan and leaves a foot (a third)."""
+    return (above is not None and above.mean() >= CROP_MIN_FRACTION
+            and (~above).sum() >= max(100, len(above) // 3))
