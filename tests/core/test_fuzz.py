@@ -44,7 +44,10 @@ def problems(draw):
     return V, lm, X
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same 200 examples every run, so CI fails only when the code changes; to
+# hunt for new failing inputs, run it with derandomize=False and max_examples in the thousands
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+          derandomize=True, database=None)
 @given(problems())
 def test_every_call_returns_a_result_or_raises_the_clear_error(problem):
     V, lm, X = problem
