@@ -166,8 +166,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     seems_one_sided = looks_one_sided(X, flat[1])
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and seems_one_sided))
-    if not one_sided:        # a sole's contact patches (heel, ball) may lie apart: not two feet
-        refuse_several_feet(Xn)
+    refuse_several_feet(Xn, one_sided)
     # the scan points pairing scan -> template in the polishes: one set, the same points in
     # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
     polish = _polish_index(len(X), rng) if method != "icp" and not one_sided else None

@@ -27,6 +27,8 @@ FLOOR_MARGIN = 4.0                    # farther than this from the foot's footpr
 FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
 SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
 SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
+SOLE_PART_LENGTH = 0.6                # in a sole-only scan, a part this long (of the whole scan's
+                                      # length) is a sole, not a heel or ball patch
 
 
 def thinned(X, FX, max_points, rng):
@@ -69,18 +71,33 @@ def floor_warning(share):
             "foot's outline) was left out")
 
 
-def refuse_several_feet(Xn):
+def refuse_several_feet(Xn, one_sided=False):
     """Raise InputError when the scan falls into two or more separate parts of a foot's size
     (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
-    off, with no other warning on two footbench cases side by side)."""
+    off, with no other warning on two footbench cases side by side). A sole-only scan's own
+    contact patches (heel, ball) may lie apart: there a part counts only when it is about
+    as long as the whole scan (SOLE_PART_LENGTH), as each of two soles side by side is."""
     P = Xn[::max(1, len(Xn) // 5000)]            # a stride subset has the same parts
-    parts = np.bincount(separate_parts(P, SEPARATE_GAP))
-    big = parts[parts >= SEPARATE_SHARE * len(P)]
+    labels = separate_parts(P, SEPARATE_GAP)
+    parts = np.bincount(labels)
+    which = np.flatnonzero(parts >= SEPARATE_SHARE * len(P))
+    if one_sided:
+        whole = _length(P)
+        which = [k for k in which if _length(P[labels == k]) >= SOLE_PART_LENGTH * whole]
+    big = parts[which]
     if len(big) >= 2:
         shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
         raise InputError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
                          "two feet, or a foot and something else? Register one foot at a time "
                          "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
+
+
+def _length(P):
+    """Extent along P's own longest principal axis (5-95 %)."""
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+    lo, hi = np.percentile((P - c) @ Vt[0], [5, 95])
+    return float(hi - lo)
 
 
 def above_template(Vw, names, Lw, Xw):

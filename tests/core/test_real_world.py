@@ -284,6 +284,25 @@ def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, stan
         predict_landmarks(V, lm, both, template_faces=F, **FAST)
 
 
+def test_two_soles_in_one_scan_are_refused_but_a_soles_own_patches_are_not(template_2k, standard_dir):
+    """A plantar scanner that caught both soles: one template straddled both (110-240 mm off);
+    now the clear error, as for two whole feet. A single sole's heel and ball patches may lie
+    apart too, but each is much shorter than the scan: no sole cut of 1-5 cm is refused."""
+    from footlandmarks.core.errors import InputError
+    from footlandmarks.scan_defects import upright
+    V, F, lm = template_2k
+    X, _ = sole_only(standard_dir, "case_011", lm)
+    truth = load_case(standard_dir, "case_011")[1]["landmarks"]
+    Xt, T = upright(X, truth, lm)
+    other = Xt * [1.0, -1.0, 1.0]                                 # the right sole, 5 cm over
+    other += [0.0, Xt[:, 1].max() - other[:, 1].min() + 0.05, 0.0]
+    with pytest.raises(InputError, match="2 separate parts"):
+        predict_landmarks(V, lm, T.apply(np.vstack([Xt, other])), template_faces=F, **FAST)
+    for thickness in (0.01, 0.03):
+        thin, _ = sole_only(standard_dir, "case_004", lm, thickness=thickness)
+        predict_landmarks(V, lm, thin, template_faces=F, **FAST)     # no InputError
+
+
 def test_two_touching_feet_under_one_template_are_flagged(template_2k, standard_dir):
     """Two feet side by side and touching are one part, so they are not refused; the template
     was stretched over both (111 mm off without the leg crop, 265 with it, where the crop
