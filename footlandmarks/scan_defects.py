@@ -1,4 +1,4 @@
-"""Scanner defects added to footbench cases: more leg, a floor, a hole, noise.
+"""Scanner defects added to footbench cases: more leg, a floor, a second foot, a hole, noise.
 
 footbench's targets are clean whole feet cut like the template. Real scans
 reach higher up the leg, stand on a floor, miss patches. These functions add
@@ -58,6 +58,16 @@ def add_floor(points, truth_landmarks, template_landmarks, n=5000, seed=0, foot=
                z0 - 0.001 + rng.normal(0.0, 3e-4, n)]
     fl = fl[Delaunay(Ft[ConvexHull(Ft[:, :2]).vertices, :2]).find_simplex(fl[:, :2]) < 0]
     return T.apply(np.vstack([Xt, fl]))
+
+
+def add_other_foot(points, truth_landmarks, other, other_truth, template_landmarks, gap=0.0):
+    """The case with a second foot beside it: `other` (a case's points, with its true
+    landmarks), mirrored into a right foot and stood `gap` from the case's medial side on the
+    same ground (gap 0: touching)."""
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    Ot = upright(other, other_truth, template_landmarks)[0] * [1.0, -1.0, 1.0]
+    Ot += [0.0, Xt[:, 1].max() - Ot[:, 1].min() + gap, Xt[:, 2].min() - Ot[:, 2].min()]
+    return T.apply(np.vstack([Xt, Ot]))
 
 
 def cut_hole(points, faces, centre, radius):

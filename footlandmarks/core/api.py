@@ -148,7 +148,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             floor_share = 1.0 - float(keep.mean())
             if X_all is not X:             # a subset: the whole scan (measured on) loses the
                                            # floor too, each point as its nearest in the subset
-                whole = keep[cKDTree(X).query(X_all)[1]]
+                whole = _on_whole(keep, X, X_all)
                 X_all, FX_all, idx_all = X_all[whole], faces_within(FX_all, whole), idx_all[whole]
                 X, FX = X[keep], None
             else:
@@ -207,7 +207,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 # X is a subset of a denser scan: crop that one (each point as its nearest in
                 # the subset), so the restart keeps its mesh, normals and measurements (on the
                 # subset alone a ball girth came out up to 22 mm off)
-                keep, source, source_faces = keep[cKDTree(X).query(X_all)[1]], X_all, FX_all
+                keep, source, source_faces = _on_whole(keep, X, X_all), X_all, FX_all
             total = scan_total or len(source)
             r = _predict(V, (names, L), source[keep], F, faces_within(source_faces, keep), opts,
                          method, lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1, total)
@@ -356,6 +356,12 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     return thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 
+def _on_whole(keep, X, X_all):
+    """A mask over the subset X of the scan X_all, spread to X_all: each point as its nearest
+    in the subset."""
+    return keep[cKDTree(X).query(X_all)[1]]
+
+
 def _mask(n, idx):
     out = np.zeros(n, bool)
     out[idx] = True
@@ -466,5 +472,3 @@ def _icp_baseline(Xn, Vn, rng):
             best = (sc, T)
     return best[1], best[0]
 
-
-# ----------------------------------------------------------------------------- diagnostics

@@ -263,9 +263,8 @@ def beyond_footprint(X, nrm, off, thickness, margin):
     on = np.abs(X @ nrm - off) < thickness
     if on.all() or (~on).sum() < 10:
         return out
-    e1 = np.cross(nrm, [1.0, 0.0, 0.0] if abs(nrm[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    uv = np.c_[X @ e1, X @ np.cross(nrm, e1)]
+    e1, e2 = plane_basis(nrm)
+    uv = np.c_[X @ e1, X @ e2]
     body = uv[~on]
     try:
         hull = ConvexHull(body)
@@ -280,6 +279,13 @@ def beyond_footprint(X, nrm, off, thickness, margin):
         near = cKDTree(body).query(uv[idx], distance_upper_bound=margin)[0] < margin
         out[idx[~near]] = True
     return out
+
+
+def plane_basis(n: np.ndarray):
+    """Two unit vectors spanning the plane perpendicular to the unit vector n."""
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
 
 
 def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:

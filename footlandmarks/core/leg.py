@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import MIRROR, even_subsample, normalizing_similarity
+from .geometry import MIRROR, even_subsample, normalizing_similarity, plane_basis
 from .rigid import symmetric_fit_score
 
 LEG_LENGTHS = (0.25, 0.5, 1.0, 1.5)   # tube lengths tried, in template lengths (~6-40 cm)
@@ -64,9 +64,7 @@ def with_leg(V: np.ndarray, up: np.ndarray, length: float, rng: np.random.Genera
     top, as densely sampled as V's own wall just below the top (so an even subset of the
     legged template weighs the tube by its area, like the scan's leg)."""
     c, r, n_rim = ankle(V, up)
-    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a /= np.linalg.norm(a)
-    b = np.cross(up, a)
+    a, b = plane_basis(up)
     n = int(n_rim * length / RIM_BAND)
     th, z = rng.uniform(0.0, 2.0 * np.pi, n), rng.uniform(0.0, length, n)
     return np.vstack([V, c + r * (np.outer(np.cos(th), a) + np.outer(np.sin(th), b)) + np.outer(z, up)])

@@ -34,13 +34,22 @@ ONE_SIDED_GAP = 45.0           # ... and open around its long axis by this much 
                                # one side only
 
 
-def flatness(P: np.ndarray) -> float:
-    """Thinnest over longest principal extent (5-95 %): about 0.1 for a sole-only scan, 0.35+ for a foot."""
+def principal_coordinates(P: np.ndarray) -> np.ndarray:
+    """P about its centroid in its principal axes (columns by decreasing extent)."""
     c = P.mean(axis=0)
     _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
-    proj = (P - c) @ Vt.T
-    lo, hi = np.percentile(proj, [5, 95], axis=0)
-    ext = hi - lo
+    return (P - c) @ Vt.T
+
+
+def principal_extents(P: np.ndarray) -> np.ndarray:
+    """P's extents (5-95 %) along its principal axes, longest first."""
+    lo, hi = np.percentile(principal_coordinates(P), [5, 95], axis=0)
+    return hi - lo
+
+
+def flatness(P: np.ndarray) -> float:
+    """Thinnest over longest principal extent (5-95 %): about 0.1 for a sole-only scan, 0.35+ for a foot."""
+    ext = principal_extents(P)
     return float(ext[2] / ext[0]) if ext[0] > 0 else 0.0
 
 
@@ -56,9 +65,7 @@ def open_gap(P: np.ndarray, slices: int = 20) -> float:
     cannot tell them apart; this can."""
     if len(P) < 200:
         return 360.0             # too few points to tell a ring from a tray: open (flatness decides)
-    c = P.mean(axis=0)
-    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
-    proj = (P - c) @ Vt.T
+    proj = principal_coordinates(P)
     slices = max(1, min(slices, len(P) // 100))          # >= 100 points a section
     lo, hi = np.percentile(proj[:, 0], [2, 98])
     which = np.clip(((proj[:, 0] - lo) / max(hi - lo, 1e-12) * slices).astype(int), 0, slices - 1)

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from .errors import InputError
 from .geometry import beyond_footprint, floor_plane, separate_parts, subsample, vertex_normals
 from .measurements import FRAME_NEEDS, foot_frame
-from .partial import flatness, looks_flat
+from .partial import flatness, looks_flat, principal_extents
 
 CROP_MARGIN = 0.08                    # scan points this far (template lengths, ~2 cm) above the
                                       # template's top are a leg the template lacks ...
@@ -82,22 +82,14 @@ def refuse_several_feet(Xn, one_sided=False):
     parts = np.bincount(labels)
     which = np.flatnonzero(parts >= SEPARATE_SHARE * len(P))
     if one_sided:
-        whole = _length(P)
-        which = [k for k in which if _length(P[labels == k]) >= SOLE_PART_LENGTH * whole]
+        whole = principal_extents(P)[0]
+        which = [k for k in which if principal_extents(P[labels == k])[0] >= SOLE_PART_LENGTH * whole]
     big = parts[which]
     if len(big) >= 2:
         shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
         raise InputError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
                          "two feet, or a foot and something else? Register one foot at a time "
                          "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
-
-
-def _length(P):
-    """Extent along P's own longest principal axis (5-95 %)."""
-    c = P.mean(axis=0)
-    _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
-    lo, hi = np.percentile((P - c) @ Vt[0], [5, 95])
-    return float(hi - lo)
 
 
 def above_template(Vw, names, Lw, Xw):

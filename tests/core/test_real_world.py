@@ -289,15 +289,13 @@ def test_two_soles_in_one_scan_are_refused_but_a_soles_own_patches_are_not(templ
     now the clear error, as for two whole feet. A single sole's heel and ball patches may lie
     apart too, but each is much shorter than the scan: no sole cut of 1-5 cm is refused."""
     from footlandmarks.core.errors import InputError
-    from footlandmarks.scan_defects import upright
+    from footlandmarks.scan_defects import add_other_foot
     V, F, lm = template_2k
     X, _ = sole_only(standard_dir, "case_011", lm)
     truth = load_case(standard_dir, "case_011")[1]["landmarks"]
-    Xt, T = upright(X, truth, lm)
-    other = Xt * [1.0, -1.0, 1.0]                                 # the right sole, 5 cm over
-    other += [0.0, Xt[:, 1].max() - other[:, 1].min() + 0.05, 0.0]
+    both = add_other_foot(X, truth, X, truth, lm, gap=0.05)      # its mirror, the right sole
     with pytest.raises(InputError, match="2 separate parts"):
-        predict_landmarks(V, lm, T.apply(np.vstack([Xt, other])), template_faces=F, **FAST)
+        predict_landmarks(V, lm, both, template_faces=F, **FAST)
     for thickness in (0.01, 0.03):
         thin, _ = sole_only(standard_dir, "case_004", lm, thickness=thickness)
         predict_landmarks(V, lm, thin, template_faces=F, **FAST)     # no InputError
@@ -309,14 +307,11 @@ def test_two_touching_feet_under_one_template_are_flagged(template_2k, standard_
     cut part of the other foot off as a leg) with no word of it. Now the fit's overall
     stretch (1.9-3x along one axis; clean scans 0.7-1.3) gives a warning. A clean scan
     gets none."""
-    from footlandmarks.scan_defects import upright
+    from footlandmarks.scan_defects import add_other_foot
     V, F, lm = template_2k
     a, ta = load_case(standard_dir, "case_004")
     b, tb = load_case(standard_dir, "case_011")
-    Xa, Ta = upright(a.vertices, ta["landmarks"], lm)
-    Xb = upright(b.vertices, tb["landmarks"], lm)[0] * [1.0, -1.0, 1.0]      # a right foot
-    Xb += [0.0, Xa[:, 1].max() - Xb[:, 1].min(), Xa[:, 2].min() - Xb[:, 2].min()]
-    both = Ta.apply(np.vstack([Xa, Xb]))
+    both = add_other_foot(a.vertices, ta["landmarks"], b.vertices, tb["landmarks"], lm)
     r = predict_landmarks(V, lm, both, template_faces=F, crop_leg=False, **FAST)
     assert any("stretched the template" in w for w in r.warnings), r.warnings
     # with the crop, the template given a leg stood on its side with the other foot as its
