@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .core.errors import FootLandmarksError
@@ -75,5 +76,17 @@ def main(argv=None) -> int:
         return 2
 
 
+def exit_now(code: int) -> None:
+    """Exit with `code`. Under the bpy module, skip the interpreter's shutdown: the
+    bpy 4.2 LTS module (4.2.0 and 4.2.23 checked) segfaults there once any add-on has
+    registered a property callback (poll, update, dynamic enum items), so a finished
+    batch would report exit code 139 instead of 0/1/2. Our files are closed by then."""
+    if "bpy" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

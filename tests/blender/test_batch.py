@@ -15,7 +15,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 def run_cli(*args, cwd):
     env = dict(os.environ, PYTHONPATH=REPO)
     return subprocess.run([sys.executable, "-m", "footlandmarks", *args], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=900)
+                          text=True, cwd=cwd, env=env, timeout=300)
 
 
 def test_batch_three_scans_one_broken(tmp_path, standard_dir):
