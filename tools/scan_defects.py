@@ -12,8 +12,12 @@ next to the clean cases, with the median seconds per case:
         --radius 0.03 --at heel,arch2,toe3_tip,lateral_extreme,medial_extreme
     .venv/bin/python tools/scan_defects.py noise ../shared/footbench/standard --cases 10 \\
         --sigmas 0.001,0.002,0.003
+    .venv/bin/python tools/scan_defects.py touching ../shared/footbench/standard --cases 10 \\
+        --gaps 0,0.005,-0.005
 
-Sizes in metres. A hole is cut around a true landmark; the table then also says how often
+Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
+case (a gap of 0 touches, a negative one presses them together) and scores the case's own
+foot, the one the template's side keeps. A hole is cut around a true landmark; the table then also says how often
 that landmark was flagged as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
 """
@@ -34,10 +38,17 @@ from footlandmarks.core import predict_landmarks  # noqa: E402
 from footlandmarks.core.landmarks import landmark_error  # noqa: E402
 
 
-def settings(a):
-    """[(label, make(mesh, truth_landmarks, template_landmarks) -> (points, faces), landmark)]."""
+def settings(a, other):
+    """[(label, make(mesh, truth_landmarks, template_landmarks) -> (points, faces), landmark)];
+    other: {"mesh", "truth"} of the case beside it (touching), filled in per case."""
     out = [("clean", lambda m, g, lm: (m.vertices, m.faces), None)]
-    if a.defect == "leg":
+    if a.defect == "touching":
+        for gap in _floats(a.gaps):
+            out.append((f"other foot, gap {1000 * gap:+.0f} mm",
+                        lambda m, g, lm, gap=gap: (scan_defects.add_other_foot(
+                            m.vertices, g, other["mesh"].vertices, other["truth"], lm, gap=gap), None),
+                        None))
+    elif a.defect == "leg":
         for h in _floats(a.heights):
             for t in _floats(a.tilts):
                 out.append((f"leg {100 * h:.0f} cm, tilt {t:.0f} deg" + (f", calf {a.calf:g}x" if a.calf != 1 else ""),
@@ -66,7 +77,7 @@ def _floats(text):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("defect", choices=["leg", "floor", "hole", "noise"])
+    ap.add_argument("defect", choices=["leg", "floor", "hole", "noise", "touching"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", default="0.15,0.25,0.4", help="leg lengths above the ankle (m)")
@@ -76,17 +87,22 @@ def main(argv=None):
     ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
     ap.add_argument("--radius", type=float, default=0.03, help="hole radius (m)")
     ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
+    ap.add_argument("--gaps", default="0,0.005,-0.005", help="between two touching feet (m)")
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
     overrides = parse_overrides(a.set)
     V, lm = suite.source_template(a.suite, "5k")
-    rows = settings(a)
+    other = {}
+    rows = settings(a, other)
     errors = {label: [] for label, _, _ in rows}
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
-    for cid, mesh, truth, to_mm in suite.iter_cases(a.suite, a.cases):
+    cases = list(suite.iter_cases(a.suite, a.cases + 1 if a.defect == "touching" else a.cases))
+    for i, (cid, mesh, truth, to_mm) in enumerate(cases[:a.cases]):
         g = {k: np.asarray(v, float) for k, v in truth["landmarks"].items()}
+        nxt = cases[(i + 1) % len(cases)]
+        other.update(mesh=nxt[1], truth={k: np.asarray(v, float) for k, v in nxt[2]["landmarks"].items()})
         for label, make, name in rows:
             X, F = make(mesh, g, lm)
             t = time.perf_counter()

@@ -24,7 +24,7 @@ from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
-from .errors import InputError
+from .errors import InputError, SeveralPartsError
 from .geometry import (MIRROR, Similarity, even_subsample, faces_within, normalizing_similarity,
                        point_cloud_normals, spatial_order, subsample, vertex_normals)
 from .graph import build_graph, deform
@@ -37,6 +37,7 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
                     pca_starts, symmetric_fit_score)
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
                            refuse_several_feet, thinned, worth_cropping)
+from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 
 METHODS = ("graph", "icp", "cpd")
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
@@ -74,7 +75,10 @@ class Result:
     measurements: dict = field(default_factory=dict)   # name -> Measurement (core.measurements)
     in_scan_distance: float = float("nan")   # a landmark this close to the scan counts as seen
     scan_kept: np.ndarray | None = None      # which of the target points were registered against
-                                             # (False: left out as a floor or a leg); None: all
+                                             # (False: left out as a floor, a leg or the other
+                                             # of two touching feet); None: all
+    stretch: np.ndarray | None = None        # singular values of the fit's overall affine map
+                                             # (diagnostics.stretch; a foot's fit: 0.7-1.3)
 
     @property
     def landmarks(self) -> dict:
@@ -114,8 +118,36 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     Raises a FootLandmarksError (a ValueError) with a readable message for bad input.
     Never modifies the arrays passed in.
     """
-    return _predict(template_vertices, template_landmarks, target_points, template_faces,
-                    target_faces, options, method, progress, overrides, crop_rounds=2)
+    r = _predict(template_vertices, template_landmarks, target_points, template_faces,
+                 target_faces, options, method, progress, overrides, crop_rounds=2)
+    if method == "graph" and r.options.split_touching_feet and stretched(r.stretch, SPLIT_STRETCH):
+        r = _one_of_two_feet(r, template_vertices, template_landmarks, target_points,
+                             template_faces, target_faces, progress) or r
+    return r
+
+
+def _one_of_two_feet(r: Result, template_vertices, template_landmarks, target_points, template_faces,
+                     target_faces, progress) -> Result | None:
+    """core.two_feet.one_foot_of_two, registering each foot like predict_landmarks does."""
+    X = validate.points(target_points, "target")
+    FX = validate.faces(target_faces, len(X), "target")
+    report = progress or (lambda f, s: None)
+
+    def register(idx, options, step):
+        f = _predict(template_vertices, template_landmarks, X[idx], template_faces,
+                     faces_within(FX, _mask(len(X), idx)), options, "graph",
+                     lambda q, st: report(q, f"one foot of two ({step}): {st}"), {}, 2)
+        f.scan_kept = _mask(len(X), idx if f.scan_kept is None else idx[f.scan_kept])
+        return f
+
+    t = time.perf_counter() - r.seconds
+    floor = None
+    if r.options.remove_floor:                 # a floor joins the feet: cut without it
+        floor = floor_kept(X, validate.points(template_vertices, "template"), _streams(r.options.seed)[5])
+    chosen = one_foot_of_two(X, floor, r, register)
+    if chosen is not None:
+        chosen.seconds = time.perf_counter() - t
+    return chosen
 
 
 def _predict(template_vertices, template_landmarks, target_points, template_faces, target_faces,
@@ -209,8 +241,15 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 # subset alone a ball girth came out up to 22 mm off)
                 keep, source, source_faces = _on_whole(keep, X, X_all), X_all, FX_all
             total = scan_total or len(source)
-            r = _predict(V, (names, L), source[keep], F, faces_within(source_faces, keep), opts,
-                         method, lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1, total)
+            try:
+                r = _predict(V, (names, L), source[keep], F, faces_within(source_faces, keep), opts,
+                             method, lambda f, st: report(0.1 + 0.9 * f, st), {}, crop_rounds - 1,
+                             total)
+            except SeveralPartsError:
+                # the crop cut the scan in two: that was no leg but the bridge between two
+                # touching feet; go on uncropped (predict_landmarks then cuts them apart)
+                r = None
+        if above is not None and r is not None:
             if not any(w.startswith(CROP_WARNING) for w in r.warnings):     # the last crop says it
                 left = 1.0 - keep.sum() / total
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "
@@ -289,7 +328,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         energy=float(energy), energy_trace=[float(e) for e in trace],
         seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
         warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit),
-        scan_kept=None if len(idx_all) == n_in else _mask(n_in, idx_all))
+        scan_kept=None if len(idx_all) == n_in else _mask(n_in, idx_all), stretch=diag["stretch"])
 
 
 # ----------------------------------------------------------------------------- stages

@@ -14,6 +14,10 @@ class InputError(FootLandmarksError):
     """An input array or mesh is unusable (empty, NaN, degenerate, bad faces)."""
 
 
+class SeveralPartsError(InputError):
+    """The scan falls into separate parts of a foot's size (two feet, say)."""
+
+
 class LandmarkError(FootLandmarksError):
     """Landmarks are missing, duplicated or malformed."""
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError
+from .errors import SeveralPartsError
 from .geometry import beyond_footprint, floor_plane, separate_parts, subsample, vertex_normals
 from .measurements import FRAME_NEEDS, foot_frame
 from .partial import flatness, looks_flat, principal_extents
@@ -72,7 +72,7 @@ def floor_warning(share):
 
 
 def refuse_several_feet(Xn, one_sided=False):
-    """Raise InputError when the scan falls into two or more separate parts of a foot's size
+    """Raise SeveralPartsError (an InputError) when the scan falls into two or more separate parts of a foot's size
     (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
     off, with no other warning on two footbench cases side by side). A sole-only scan's own
     contact patches (heel, ball) may lie apart: there a part counts only when it is about
@@ -87,7 +87,7 @@ def refuse_several_feet(Xn, one_sided=False):
     big = parts[which]
     if len(big) >= 2:
         shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
-        raise InputError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
+        raise SeveralPartsError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
                          "two feet, or a foot and something else? Register one foot at a time "
                          "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
 

@@ -301,25 +301,63 @@ def test_two_soles_in_one_scan_are_refused_but_a_soles_own_patches_are_not(templ
         predict_landmarks(V, lm, thin, template_faces=F, **FAST)     # no InputError
 
 
-def test_two_touching_feet_under_one_template_are_flagged(template_2k, standard_dir):
-    """Two feet side by side and touching are one part, so they are not refused; the template
-    was stretched over both (111 mm off without the leg crop, 265 with it, where the crop
-    cut part of the other foot off as a leg) with no word of it. Now the fit's overall
-    stretch (1.9-3x along one axis; clean scans 0.7-1.3) gives a warning. A clean scan
-    gets none."""
+def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard_dir):
+    """Two feet side by side and touching are one part, so they are not refused; one template
+    was stretched over both (111 mm off without the leg crop, 265 with it) with only a warning.
+    Now such a stretched fit is redone on each side of the cut where the feet touch
+    (core.two_feet): the template's own side is kept (side="mirrored": the other foot), the
+    other foot's points are left out, and a warning says so; the kept foot scores within
+    1.5 mm of the same foot scanned alone (on ten pairs at 5k: 2.3-3.5 mm). Without the
+    split the old stretched fit and its warning come back; the foot alone gets neither."""
+    from footlandmarks.core.two_feet import TWO_FEET_WARNING
     from footlandmarks.scan_defects import add_other_foot
     V, F, lm = template_2k
     a, ta = load_case(standard_dir, "case_004")
     b, tb = load_case(standard_dir, "case_011")
     both = add_other_foot(a.vertices, ta["landmarks"], b.vertices, tb["landmarks"], lm)
-    r = predict_landmarks(V, lm, both, template_faces=F, crop_leg=False, **FAST)
-    assert any("stretched the template" in w for w in r.warnings), r.warnings
-    # with the crop, the template given a leg stood on its side with the other foot as its
-    # leg; that "leg" is a foot wide, not a leg (core.leg.leg_like), so the warning stays
+    both0 = both.copy()
+    n_a = len(a.vertices)
+    alone = predict_landmarks(V, lm, a.vertices, template_faces=F, **FAST)    # the foot by itself
+    assert not any("stretched" in w or TWO_FEET_WARNING in w for w in alone.warnings)
     r = predict_landmarks(V, lm, both, template_faces=F, **FAST)
-    assert any("stretched the template" in w for w in r.warnings), r.warnings
-    clean = predict_landmarks(V, lm, a.vertices, template_faces=F, target_faces=a.faces, **FAST)
-    assert not any("stretched" in w for w in clean.warnings)
+    assert r.warnings[0].startswith(TWO_FEET_WARNING), r.warnings
+    assert not any("stretched the template" in w for w in r.warnings)
+    e_alone, e_pair = (landmark_error(x.landmarks, ta["landmarks"], 1000.0)[0] for x in (alone, r))
+    assert r.side == "same" and e_pair < e_alone + 1.5, (e_pair, e_alone)
+    assert r.scan_kept[:n_a].mean() > 0.95 and r.scan_kept[n_a:].mean() < 0.05
+    assert np.array_equal(both, both0)
+    other = predict_landmarks(V, lm, both, template_faces=F, side="mirrored", **FAST)
+    assert other.side == "mirrored" and other.warnings[0].startswith(TWO_FEET_WARNING)
+    assert other.scan_kept[:n_a].mean() < 0.05 and other.scan_kept[n_a:].mean() > 0.95
+    plain = predict_landmarks(V, lm, both, template_faces=F, split_touching_feet=False, **FAST)
+    assert any("stretched the template" in w for w in plain.warnings), plain.warnings
+    assert landmark_error(plain.landmarks, ta["landmarks"], 1000.0)[0] > 50.0
+
+
+def test_touching_feet_cut_finds_the_contact_and_leaves_single_feet_whole(standard_dir, template_2k):
+    """core.two_feet.touching_feet: a cut for two feet touching (or pressed 5 mm into each
+    other), each foot's points on one side; most single feet are not cut (33 of the 40
+    standard ones have no two foot-shaped sides), and one that is (case_017, cut along its length) is still not taken
+    for two feet: its halves, registered, lie no closer to it than the whole foot's fit."""
+    from footlandmarks.core.api import _one_of_two_feet
+    from footlandmarks.core.two_feet import touching_feet
+    from footlandmarks.scan_defects import add_other_foot
+    V, F, lm = template_2k
+    single, _ = load_case(standard_dir, "case_017")
+    assert touching_feet(single.vertices) is not None
+    whole = predict_landmarks(V, lm, single.vertices, template_faces=F, **FAST)
+    assert _one_of_two_feet(whole, V, lm, single.vertices, F, None, None) is None
+    for i in (4, 8, 12):
+        a, ta = load_case(standard_dir, f"case_{i:03d}")
+        b, tb = load_case(standard_dir, f"case_{i + 1:03d}")
+        assert touching_feet(a.vertices) is None and touching_feet(b.vertices) is None
+        for gap in (0.0, -0.005):
+            lab = touching_feet(add_other_foot(a.vertices, ta["landmarks"], b.vertices, tb["landmarks"],
+                                               lm, gap=gap))
+            assert lab is not None
+            n_a = len(a.vertices)
+            own = max((lab[:n_a] == j).mean() + (lab[n_a:] != j).mean() for j in (0, 1)) / 2
+            assert own > 0.95, (i, gap, own)
 
 
 @pytest.mark.parametrize("cid, n_floor", [("case_004", 5000), ("case_004", 750), ("case_009", 750),
