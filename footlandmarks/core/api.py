@@ -36,7 +36,7 @@ from .registration import Stage, fit_graph
 from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_start_cpd,
                     pca_starts, symmetric_fit_score)
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
-                           refuse_several_feet, thinned, worth_cropping)
+                           refuse_several_feet, thinned, two_parts, worth_cropping)
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 
 METHODS = ("graph", "icp", "cpd")
@@ -118,17 +118,31 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     Raises a FootLandmarksError (a ValueError) with a readable message for bad input.
     Never modifies the arrays passed in.
     """
-    r = _predict(template_vertices, template_landmarks, target_points, template_faces,
-                 target_faces, options, method, progress, overrides, crop_rounds=2)
-    if method == "graph" and r.options.split_touching_feet and stretched(r.stretch, SPLIT_STRETCH):
-        r = _one_of_two_feet(r, template_vertices, template_landmarks, target_points,
-                             template_faces, target_faces, progress) or r
+    opts = (options or Options()).replace(**overrides).validate()
+    split = method == "graph" and opts.split_two_feet
+    try:
+        r = _predict(template_vertices, template_landmarks, target_points, template_faces,
+                     target_faces, opts, method, progress, {}, crop_rounds=2)
+    except SeveralPartsError:
+        if not split:
+            raise
+        r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
+                             template_faces, target_faces, progress, apart=True)
+        if r is None:
+            raise
+        return r
+    if split and stretched(r.stretch, SPLIT_STRETCH):
+        r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
+                             template_faces, target_faces, progress, whole=r) or r
     return r
 
 
-def _one_of_two_feet(r: Result, template_vertices, template_landmarks, target_points, template_faces,
-                     target_faces, progress) -> Result | None:
-    """core.two_feet.one_foot_of_two, registering each foot like predict_landmarks does."""
+def _one_of_two_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
+                     target_faces, progress, whole=None, apart=False) -> Result | None:
+    """core.two_feet.one_foot_of_two on the caller's scan less its floor, registering each
+    foot like predict_landmarks does: feet touching (whole: the stretched fit over both) or
+    apart (separate parts, scan_cleanup.two_parts)."""
+    t = time.perf_counter() - (whole.seconds if whole is not None else 0.0)
     X = validate.points(target_points, "target")
     FX = validate.faces(target_faces, len(X), "target")
     report = progress or (lambda f, s: None)
@@ -140,11 +154,19 @@ def _one_of_two_feet(r: Result, template_vertices, template_landmarks, target_po
         f.scan_kept = _mask(len(X), idx if f.scan_kept is None else idx[f.scan_kept])
         return f
 
-    t = time.perf_counter() - r.seconds
     floor = None
-    if r.options.remove_floor:                 # a floor joins the feet: cut without it
-        floor = floor_kept(X, validate.points(template_vertices, "template"), _streams(r.options.seed)[5])
-    chosen = one_foot_of_two(X, floor, r, register)
+    if opts.remove_floor:                      # a floor joins the feet: cut without it
+        floor = floor_kept(X, validate.points(template_vertices, "template"), _streams(opts.seed)[5])
+    labels = None
+    if apart:
+        labels = two_parts(X if floor is None else X[floor])
+        if labels is None:
+            return None
+        if floor is not None:                  # over all of X (the floor's own labels are unused)
+            full = np.zeros(len(X), int)
+            full[floor] = labels
+            labels = full
+    chosen = one_foot_of_two(X, floor, opts, register, whole=whole, labels=labels)
     if chosen is not None:
         chosen.seconds = time.perf_counter() - t
     return chosen

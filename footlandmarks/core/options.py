@@ -51,8 +51,9 @@ class Options:
                                       # out before anything else (ours)
     crop_leg: bool = True             # scan points well above the template's top (a leg it
                                       # lacks) are left out and the fit started again (ours)
-    split_touching_feet: bool = True  # a fit stretched over two touching feet is redone on
-                                      # each, and one foot kept (core.two_feet; ours)
+    split_two_feet: bool = True       # a scan of two feet, apart or touching, is registered
+                                      # on each and one foot kept (core.two_feet; ours;
+                                      # False: feet apart are refused, touching ones warned)
     affine: bool = True               # affine alignment after the rigid stage (ours)
     affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
@@ -74,7 +75,7 @@ class Options:
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
-                       crop_leg=False, remove_floor=False, split_touching_feet=False,
+                       crop_leg=False, remove_floor=False, split_two_feet=False,
                        coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)

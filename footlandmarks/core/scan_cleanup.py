@@ -72,24 +72,41 @@ def floor_warning(share):
 
 
 def refuse_several_feet(Xn, one_sided=False):
-    """Raise SeveralPartsError (an InputError) when the scan falls into two or more separate parts of a foot's size
-    (both feet in one scan, say): registering one template onto them straddles both (80-220 mm
-    off, with no other warning on two footbench cases side by side). A sole-only scan's own
-    contact patches (heel, ball) may lie apart: there a part counts only when it is about
-    as long as the whole scan (SOLE_PART_LENGTH), as each of two soles side by side is."""
-    P = Xn[::max(1, len(Xn) // 5000)]            # a stride subset has the same parts
+    """Raise SeveralPartsError (an InputError) when the scan falls into two or more separate
+    parts of a foot's size (both feet in one scan, say): registering one template onto them
+    straddles both (80-220 mm off, with no other warning on two footbench cases side by side).
+    A sole-only scan's own contact patches (heel, ball) may lie apart: there a part counts
+    only when it is about as long as the whole scan (SOLE_PART_LENGTH), as each of two soles
+    side by side is. predict_landmarks then tries the parts as two feet (two_parts)."""
+    P, labels, big = _foot_sized_parts(Xn, one_sided)
+    if len(big) >= 2:
+        shares = ", ".join(f"{100 * (labels == k).mean():.0f}%" for k in big)
+        raise SeveralPartsError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
+                                "two feet, or a foot and something else? Register one foot at a time "
+                                "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
+
+
+def two_parts(X) -> np.ndarray | None:
+    """0/1 per point of X when it falls into exactly two separate parts of a foot's size (any
+    smaller bits go with the nearer part), else None."""
+    P, labels, big = _foot_sized_parts(X, False)
+    if len(big) != 2:
+        return None
+    inside = np.isin(labels, big)
+    side = (labels[inside] == big[1]).astype(int)
+    return side[cKDTree(P[inside]).query(X)[1]]
+
+
+def _foot_sized_parts(X, one_sided):
+    """(stride subset P, part label per point of P, the labels of the parts that count)."""
+    P = X[::max(1, len(X) // 5000)]            # a stride subset has the same parts
     labels = separate_parts(P, SEPARATE_GAP)
     parts = np.bincount(labels)
-    which = np.flatnonzero(parts >= SEPARATE_SHARE * len(P))
+    big = [int(k) for k in np.flatnonzero(parts >= SEPARATE_SHARE * len(P))]
     if one_sided:
         whole = principal_extents(P)[0]
-        which = [k for k in which if principal_extents(P[labels == k])[0] >= SOLE_PART_LENGTH * whole]
-    big = parts[which]
-    if len(big) >= 2:
-        shares = ", ".join(f"{100 * b / len(P):.0f}%" for b in big)
-        raise SeveralPartsError(f"the scan falls into {len(big)} separate parts ({shares} of its points): "
-                         "two feet, or a foot and something else? Register one foot at a time "
-                         "and remove the rest (in Blender: Edit Mode > Separate > By Loose Parts)")
+        big = [k for k in big if principal_extents(P[labels == k])[0] >= SOLE_PART_LENGTH * whole]
+    return P, labels, big
 
 
 def above_template(Vw, names, Lw, Xw):

@@ -1,10 +1,10 @@
-"""Two feet touching in one scan: where to cut them apart.
+"""Two feet in one scan: which points are which foot, and which foot to keep.
 
-Two feet apart are refused before registration (scan_cleanup.refuse_several_feet). Two
-that touch are one part there, and one template registered onto both comes out stretched
-over them (diagnostics.stretch: 1.9-3x along one axis, clean feet 0.70-1.29). For such a
-fit predict_landmarks asks `touching_feet` for a cut, registers each side, and keeps one
-foot when both fit like feet.
+Two feet apart are separate parts (scan_cleanup.two_parts); two that touch are one part,
+and one template registered onto both comes out stretched over them (diagnostics.stretch:
+1.5-3x along one axis, clean feet 0.70-1.29). For such a fit predict_landmarks asks
+`touching_feet` for a cut. Either way `one_foot_of_two` registers each foot and keeps one
+when both fit like feet.
 
 The cut is the spectral one: the Fiedler vector (second eigenvector of the normalised
 Laplacian) of the scan's k-nearest-neighbour graph, swept for the split of lowest
@@ -39,7 +39,7 @@ REFIT_MOVED = 0.005           # the kept foot is fitted again when the nearer-te
 TWO_FEET_GAIN = 0.8           # the two feet's fits, together, against the whole fit: mean distance
                               # between fit and scan both ways (touching pairs 0.33-0.69; a single
                               # foot's halves 0.94-1.00)
-TWO_FEET_WARNING = "the scan held two feet touching each other"
+TWO_FEET_WARNING = "the scan held two feet"
 SPLIT_POINTS = 1500           # the graph is built on a stride subset of this many points
 SPLIT_NEIGHBORS = 10
 PART_SHARE = (0.3, 0.7)       # each foot holds this share of the points, at least / at most
@@ -53,36 +53,42 @@ def stretched(singular_values, limits=STRETCH_LIMITS) -> bool:
         limits[0] <= float(np.min(singular_values)) <= float(np.max(singular_values)) <= limits[1])
 
 
-def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, whole, register):
-    """The Result for one foot when the scan X holds two touching ones, else None.
+def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register, whole=None,
+                    labels=None):
+    """The Result for one foot when the scan X holds two, else None.
 
-    whole: the Result of the one template fitted over all of X (stretched). floor_kept: mask
-    of X without its floor (None: no floor). register(indices into X, options, step name) ->
-    Result registers those points, its scan_kept over all of X. Each side of the cut is
-    registered with side="auto"; the cut is believed when each fits like one foot (inside
-    SPLIT_STRETCH) and the two fitted feet together lie much closer to the scan than the
-    whole fit did (TWO_FEET_GAIN; a single foot's halves fit like feet too). Kept: the foot on the side asked for (the
-    template's own unless side="mirrored"); the points near the contact go to the foot whose
-    fitted template is nearer, and the kept foot is fitted again when that moved more than
-    REFIT_MOVED of its points, or with the caller's side when that was fixed. Two or three
-    more registrations, on such scans only."""
-    opts = whole.options
+    Two touching feet (whole: the Result of the one template stretched over all of X): cut
+    where they touch (touching_feet). Two feet apart (labels: 0/1 per point of X, from
+    scan_cleanup.two_parts): those parts. floor_kept: mask of X without its floor (None: no
+    floor). register(indices into X, options, step name) -> Result registers those points,
+    its scan_kept over all of X. Each foot is registered with side="auto" and must fit like
+    one foot (inside SPLIT_STRETCH), and a cut's two fits together must lie much closer to
+    the scan than the whole fit did (TWO_FEET_GAIN: a single foot's halves fit like feet
+    too). Kept: the foot on the side asked for (the template's own unless side="mirrored");
+    the points near the contact go to the foot whose fitted template is nearer, and the
+    kept foot is fitted again when that moved more than REFIT_MOVED of its points, or with
+    the caller's side when that was fixed. Two or three more registrations, on such scans
+    only."""
     kept = np.arange(len(X)) if floor_kept is None else np.flatnonzero(floor_kept)
-    labels = touching_feet(X[kept])
     if labels is None:
-        return None
+        labels = touching_feet(X[kept])
+        if labels is None:
+            return None
+    else:
+        labels = labels[kept]
     parts = [kept[labels == j] for j in (0, 1)]
     fits = [register(idx, opts.replace(side="auto"), f"{j + 1}/2") for j, idx in enumerate(parts)]
     if any(stretched(f.stretch, SPLIT_STRETCH) for f in fits):
-        return None                        # not two feet after all: the whole fit stands
-    both = np.vstack([f.deformed_vertices for f in fits])
-    if (symmetric_fit_score(both, X[kept], trim=1.0)
-            > TWO_FEET_GAIN * symmetric_fit_score(whole.deformed_vertices, X[kept], trim=1.0)):
-        return None
+        return None                        # not two feet after all
+    if whole is not None:
+        both = np.vstack([f.deformed_vertices for f in fits])
+        if (symmetric_fit_score(both, X[kept], trim=1.0)
+                > TWO_FEET_GAIN * symmetric_fit_score(whole.deformed_vertices, X[kept], trim=1.0)):
+            return None
     wanted = "mirrored" if opts.side == "mirrored" else "same"
     match = [j for j, f in enumerate(fits) if f.side == wanted]
     j = match[0] if len(match) == 1 else int(np.argmin([f.fit_residual for f in fits]))
-    # the cut leaves 0.2-8 % of the points near the contact on the wrong side; the fitted
+    # a cut leaves 0.2-8 % of the points near the contact on the wrong side; the fitted
     # feet tell better whose they are (mean over 30 pairs 3.70 -> 3.14 mm)
     near = np.stack([cKDTree(f.deformed_vertices).query(X[kept])[0] for f in fits])
     mine = kept[np.argmin(near, axis=0) == j]
@@ -93,9 +99,10 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, whole, registe
         chosen, mine = fits[j], parts[j]
     other = {"same": "mirrored", "mirrored": "same"}[chosen.side]
     which = chosen.target_side or ("template's" if chosen.side == "same" else "mirrored")
-    chosen.warnings.insert(0, f"{TWO_FEET_WARNING}: they were cut apart where they touch and the "
-                              f"landmarks are for the {which} foot ({len(mine)} of {len(X)} "
-                              f"points); the other was left out (side='{other}' gives that one)")
+    how = "touching each other: they were cut apart where they touch" if whole is not None else "apart"
+    chosen.warnings.insert(0, f"{TWO_FEET_WARNING} {how}; the landmarks are for the {which} foot "
+                              f"({len(mine)} of {len(X)} points), the other was left out "
+                              f"(side='{other}' gives that one)")
     if floor_kept is not None:             # left out before the cut: the feet's fits never saw it
         chosen.warnings.insert(1, floor_warning(1.0 - float(floor_kept.mean())))
     return chosen

@@ -272,33 +272,58 @@ def test_a_long_leg_is_not_taken_for_a_sole(template_2k, standard_dir):
     assert not looks_one_sided(legged, flat_t)
 
 
-def test_two_feet_in_one_scan_are_refused_with_a_clear_message(template_2k, standard_dir):
-    """Both feet in one scan: one template straddled both (80-220 mm off, no warning); now a
-    clear error. (Stray points are dust, not a part: test_stray_points_... still passes.)"""
+def test_two_feet_apart_in_one_scan_give_one_foot_or_a_clear_error(template_2k, standard_dir):
+    """Both feet in one scan, 15 cm apart: one template straddled both (80-220 mm off, no
+    warning). Now each part is registered and, when both fit like feet, one is kept (here
+    two left feet: the better fit) with a warning and the other left out; it scores like
+    that foot alone. split_two_feet=False gives the clear error instead, as does a foot
+    next to something that is not one. (Stray points are dust, not a part: test_stray_... .)"""
     from footlandmarks.core.errors import InputError
+    from footlandmarks.core.two_feet import TWO_FEET_WARNING
     V, F, lm = template_2k
-    a, _ = load_case(standard_dir, "case_004")
-    b, _ = load_case(standard_dir, "case_011")
-    both = np.vstack([a.vertices, b.vertices - b.vertices.mean(0) + a.vertices.mean(0) + [0.15, 0.15, 0.0]])
+    a, ta = load_case(standard_dir, "case_004")
+    b, tb = load_case(standard_dir, "case_011")
+    shift = a.vertices.mean(0) - b.vertices.mean(0) + [0.15, 0.15, 0.0]
+    both = np.vstack([a.vertices, b.vertices + shift])
+    r = predict_landmarks(V, lm, both, template_faces=F, **FAST)
+    assert r.warnings[0].startswith(TWO_FEET_WARNING + " apart"), r.warnings
+    n_a = len(a.vertices)
+    kept_a = r.scan_kept[:n_a].mean() > 0.99
+    assert kept_a != (r.scan_kept[n_a:].mean() > 0.99)          # exactly one foot kept
+    own, truth = (a, ta["landmarks"]) if kept_a else (b, {k: np.add(v, shift) for k, v in tb["landmarks"].items()})
+    alone = predict_landmarks(V, lm, own.vertices + (0 if kept_a else shift), template_faces=F, **FAST)
+    e_pair, e_alone = (landmark_error(x.landmarks, truth, 1000.0)[0] for x in (r, alone))
+    assert e_pair < e_alone + 1.0, (e_pair, e_alone)
     with pytest.raises(InputError, match="2 separate parts"):
-        predict_landmarks(V, lm, both, template_faces=F, **FAST)
+        predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
+    box = np.random.default_rng(0).uniform(-0.05, 0.05, (n_a, 3)) * [1.0, 1.0, 0.2] + a.vertices.mean(0) + [0, 0.2, 0]
+    with pytest.raises(InputError, match="2 separate parts"):
+        predict_landmarks(V, lm, np.vstack([a.vertices, box]), template_faces=F, **FAST)
 
 
-def test_two_soles_in_one_scan_are_refused_but_a_soles_own_patches_are_not(template_2k, standard_dir):
+def test_two_soles_in_one_scan_give_one_sole_but_a_soles_own_patches_are_not_parts(template_2k,
+                                                                                   standard_dir):
     """A plantar scanner that caught both soles: one template straddled both (110-240 mm off);
-    now the clear error, as for two whole feet. A single sole's heel and ball patches may lie
-    apart too, but each is much shorter than the scan: no sole cut of 1-5 cm is refused."""
+    now, as for two whole feet, one sole is kept and the other left out (which one is the
+    "template's side" is as unsure as any sole's side), or refused with split_two_feet=False.
+    A single sole's heel and ball patches may lie apart too, but each is much shorter than
+    the scan: no sole cut of 1-5 cm counts as two."""
     from footlandmarks.core.errors import InputError
+    from footlandmarks.core.two_feet import TWO_FEET_WARNING
     from footlandmarks.scan_defects import add_other_foot
     V, F, lm = template_2k
     X, _ = sole_only(standard_dir, "case_011", lm)
     truth = load_case(standard_dir, "case_011")[1]["landmarks"]
     both = add_other_foot(X, truth, X, truth, lm, gap=0.05)      # its mirror, the right sole
+    r = predict_landmarks(V, lm, both, template_faces=F, **FAST)
+    assert r.warnings[0].startswith(TWO_FEET_WARNING + " apart"), r.warnings
+    assert (r.scan_kept[:len(X)].mean() > 0.99) != (r.scan_kept[len(X):].mean() > 0.99)
     with pytest.raises(InputError, match="2 separate parts"):
-        predict_landmarks(V, lm, both, template_faces=F, **FAST)
+        predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
     for thickness in (0.01, 0.03):
         thin, _ = sole_only(standard_dir, "case_004", lm, thickness=thickness)
-        predict_landmarks(V, lm, thin, template_faces=F, **FAST)     # no InputError
+        one = predict_landmarks(V, lm, thin, template_faces=F, split_two_feet=False, **FAST)
+        assert one.scan_kept is None or one.scan_kept.mean() > 0.95      # no InputError, all kept
 
 
 def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard_dir):
@@ -329,7 +354,7 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
     other = predict_landmarks(V, lm, both, template_faces=F, side="mirrored", **FAST)
     assert other.side == "mirrored" and other.warnings[0].startswith(TWO_FEET_WARNING)
     assert other.scan_kept[:n_a].mean() < 0.05 and other.scan_kept[n_a:].mean() > 0.95
-    plain = predict_landmarks(V, lm, both, template_faces=F, split_touching_feet=False, **FAST)
+    plain = predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
     assert any("stretched the template" in w for w in plain.warnings), plain.warnings
     assert landmark_error(plain.landmarks, ta["landmarks"], 1000.0)[0] > 50.0
 
@@ -346,7 +371,7 @@ def test_touching_feet_cut_finds_the_contact_and_leaves_single_feet_whole(standa
     single, _ = load_case(standard_dir, "case_017")
     assert touching_feet(single.vertices) is not None
     whole = predict_landmarks(V, lm, single.vertices, template_faces=F, **FAST)
-    assert _one_of_two_feet(whole, V, lm, single.vertices, F, None, None) is None
+    assert _one_of_two_feet(whole.options, V, lm, single.vertices, F, None, None, whole=whole) is None
     for i in (4, 8, 12):
         a, ta = load_case(standard_dir, f"case_{i:03d}")
         b, tb = load_case(standard_dir, f"case_{i + 1:03d}")
