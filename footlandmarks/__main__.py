@@ -84,6 +84,11 @@ def exit_now(code: int) -> None:
     if "bpy" in sys.modules:
         sys.stdout.flush()
         sys.stderr.flush()
+        try:                               # Blender's own C-level prints ("Info: Saved ...")
+            import ctypes
+            ctypes.CDLL(None).fflush(None)
+        except (OSError, AttributeError, TypeError):     # no C library handle (Windows)
+            pass
         os._exit(code)
     sys.exit(code)
 

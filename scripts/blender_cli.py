@@ -29,5 +29,7 @@ if pkg is None:
 import importlib
 
 cli = importlib.import_module(pkg + ".__main__")
-code = cli.main(argv)
-sys.exit(code)
+# exit_now: flush and leave without the interpreter's shutdown, where the bpy modules 4.2 and
+# 4.5 crash or hang once an add-on registered property callbacks (not checked in a real
+# Blender binary: none runs here; skipping the shutdown costs nothing in a batch run)
+cli.exit_now(cli.main(argv))
