@@ -60,6 +60,9 @@ def main(argv=None) -> int:
     b.add_argument("--scans", required=True, help="folder of PLY/OBJ/STL scans")
     b.add_argument("--out", required=True, help="output folder")
     b.add_argument("--blend", action="store_true", help="also save results.blend with everything")
+    b.add_argument("--both-feet", action="store_true",
+                   help="a scan holding two feet gives both: <scan>.landmarks.* for the template's "
+                        "side, <scan>.other_foot.landmarks.* for the other")
     d = sub.add_parser("demo", parents=[common], help="the whole pipeline on the shared sample data")
     d.add_argument("--out", default="out/demo")
     a = ap.parse_args(argv)
@@ -68,7 +71,7 @@ def main(argv=None) -> int:
         opts = _options(a)
         if a.command == "batch":
             failed = run_batch(a.template, a.landmarks, a.scans, a.out, opts, a.blend, a.template_object,
-                               a.all_templates, combine=a.combine)
+                               a.all_templates, combine=a.combine, both_feet=a.both_feet)
             return 1 if failed else 0
         return run_demo(a.out, opts)
     except (BatchError, FootLandmarksError) as e:

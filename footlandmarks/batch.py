@@ -20,6 +20,7 @@ import numpy as np
 from .core.errors import FootLandmarksError
 from .core.landmarks import read_landmarks, write_landmarks_csv, write_landmarks_json
 from .core.meshio import MESH_EXTENSIONS, read_mesh
+from .core.two_feet import TWO_FEET_WARNING
 from .progress import Progress
 
 
@@ -165,8 +166,11 @@ def _remove(ob):
 
 
 def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_blend=False,
-              object_name=None, all_templates=False, stream=sys.stdout, combine: str = "best") -> int:
-    """Returns the number of scans that failed."""
+              object_name=None, all_templates=False, stream=sys.stdout, combine: str = "best",
+              both_feet: bool = False) -> int:
+    """Returns the number of scans that failed. both_feet: a scan holding two feet (one was
+    kept, core.two_feet) is registered again for the other one, written as
+    <scan>.other_foot.landmarks.json/.csv and its own summary row."""
     require_bpy()
     import bpy
     templates = load_templates(template_paths, landmark_paths, object_name, all_templates)
@@ -176,17 +180,24 @@ def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_b
     bar = Progress(len(scans))
     for path in scans:
         name = os.path.splitext(os.path.basename(path))[0]
-        try:
-            row, r = predict_file(templates, path, options, keep=save_blend, combine=combine)
-            write_result_files(out_dir, name, r, scan=os.path.basename(path))
-            print(f"{name}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}", file=stream)
-        except Exception as e:        # one bad scan never ends the batch
-            from .operators import UserError
-            msg = str(e) if isinstance(e, (UserError, FootLandmarksError)) else f"{type(e).__name__}: {e}"
-            row = {"scan": name, "status": "error", "error": msg}
-            failed += 1
-            print(f"{name}: ERROR {msg}", file=stream)
-        rows.append(row)
+        runs = [(name, options)]
+        while runs:
+            label, opts = runs.pop(0)
+            try:
+                row, r = predict_file(templates, path, opts, keep=save_blend, combine=combine)
+                row["scan"] = label
+                write_result_files(out_dir, label, r, scan=os.path.basename(path))
+                print(f"{label}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}",
+                      file=stream)
+                if both_feet and label == name and r.warnings and r.warnings[0].startswith(TWO_FEET_WARNING):
+                    runs.append((f"{name}.other_foot", opts.replace(other_foot=not opts.other_foot)))
+            except Exception as e:        # one bad scan never ends the batch
+                from .operators import UserError
+                msg = str(e) if isinstance(e, (UserError, FootLandmarksError)) else f"{type(e).__name__}: {e}"
+                row = {"scan": label, "status": "error", "error": msg}
+                failed += 1
+                print(f"{label}: ERROR {msg}", file=stream)
+            rows.append(row)
         bar.step(name)
     bar.close()
     _write_summary(os.path.join(out_dir, "summary.csv"), rows)

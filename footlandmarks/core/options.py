@@ -54,6 +54,8 @@ class Options:
     split_two_feet: bool = True       # a scan of two feet, apart or touching, is registered
                                       # on each and one foot kept (core.two_feet; ours;
                                       # False: feet apart are refused, touching ones warned)
+    other_foot: bool = False          # of two feet, keep the one split_two_feet leaves out
+                                      # (the other side's, or the worse fit of two same-side feet)
     affine: bool = True               # affine alignment after the rigid stage (ours)
     affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight

@@ -64,7 +64,8 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     its scan_kept over all of X. Each foot is registered with side="auto" and must fit like
     one foot (inside SPLIT_STRETCH), and a cut's two fits together must lie much closer to
     the scan than the whole fit did (TWO_FEET_GAIN: a single foot's halves fit like feet
-    too). Kept: the foot on the side asked for (the template's own unless side="mirrored");
+    too). Kept: the foot on the side asked for (the template's own unless side="mirrored";
+    of two same-side feet the better fit), or the other one with opts.other_foot;
     the points near the contact go to the foot whose fitted template is nearer, and the
     kept foot is fitted again when that moved more than REFIT_MOVED of its points, or with
     the caller's side when that was fixed. Two or three more registrations, on such scans
@@ -88,6 +89,8 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     wanted = "mirrored" if opts.side == "mirrored" else "same"
     match = [j for j, f in enumerate(fits) if f.side == wanted]
     j = match[0] if len(match) == 1 else int(np.argmin([f.fit_residual for f in fits]))
+    if opts.other_foot:
+        j = 1 - j
     # a cut leaves 0.2-8 % of the points near the contact on the wrong side; the fitted
     # feet tell better whose they are (mean over 30 pairs 3.70 -> 3.14 mm)
     near = np.stack([cKDTree(f.deformed_vertices).query(X[kept])[0] for f in fits])
@@ -97,12 +100,12 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
         chosen = register(mine, opts, f"again, {why}")
     else:
         chosen, mine = fits[j], parts[j]
-    other = {"same": "mirrored", "mirrored": "same"}[chosen.side]
-    which = chosen.target_side or ("template's" if chosen.side == "same" else "mirrored")
+    which = (f"the {chosen.target_side} foot" if chosen.target_side else
+             "the foot on the template's side" if chosen.side == "same" else "the mirrored foot")
     how = "touching each other: they were cut apart where they touch" if whole is not None else "apart"
-    chosen.warnings.insert(0, f"{TWO_FEET_WARNING} {how}; the landmarks are for the {which} foot "
+    chosen.warnings.insert(0, f"{TWO_FEET_WARNING} {how}; the landmarks are for {which} "
                               f"({len(mine)} of {len(X)} points), the other was left out "
-                              f"(side='{other}' gives that one)")
+                              f"(other_foot={not opts.other_foot} gives that one)")
     if floor_kept is not None:             # left out before the cut: the feet's fits never saw it
         chosen.warnings.insert(1, floor_warning(1.0 - float(floor_kept.mean())))
     return chosen

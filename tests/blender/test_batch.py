@@ -47,6 +47,40 @@ def test_batch_three_scans_one_broken(tmp_path, standard_dir):
     assert (out / "results.blend").is_file()
 
 
+def test_batch_both_feet_writes_one_file_per_foot(tmp_path, standard_dir):
+    """A scan holding two feet (here apart) gives the template-side foot as <scan>.landmarks.*
+    and, with --both-feet, the other as <scan>.other_foot.landmarks.*, each its own row;
+    every landmark near its own foot's truth, and one-foot scans are run once."""
+    from footlandmarks.core.meshio import read_mesh, write_ply
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    case = lambda cid: (read_mesh(os.path.join(standard_dir, "cases", cid + ".ply")).vertices,   # noqa: E731
+                        json.loads(open(os.path.join(standard_dir, "cases", cid + ".json")).read())["landmarks"])
+    a, ta = case("case_004")
+    b, tb = case("case_011")
+    shift = a.mean(0) - b.mean(0) + [0.15, 0.15, 0.0]
+    write_ply(str(scans / "pair.ply"), np.vstack([a, b + shift]))
+    shutil.copy(os.path.join(standard_dir, "cases", "case_010.ply"), scans / "single.ply")
+    src = os.path.join(standard_dir, "source")
+    out = tmp_path / "out"
+    p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"),
+                "--landmarks", os.path.join(src, "template_landmarks.json"),
+                "--scans", str(scans), "--out", str(out), "--both-feet", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert [r["scan"] for r in rows] == ["pair", "pair.other_foot", "single"]
+    assert all(r["status"] == "ok" for r in rows)
+    feet = {"a": ta, "b": {k: np.add(v, shift) for k, v in tb.items()}}
+    got = []
+    for stem in ("pair", "pair.other_foot"):
+        lm = json.loads((out / f"{stem}.landmarks.json").read_text())["landmarks"]
+        err = {k: np.mean([np.linalg.norm(np.subtract(lm[n], t[n])) for n in t]) * 1000 for k, t in feet.items()}
+        got.append(min(err, key=err.get))
+        assert min(err.values()) < 6.0, err
+    assert sorted(got) == ["a", "b"]                               # one file per foot
+    assert not (out / "single.other_foot.landmarks.json").exists()
+
+
 def test_batch_with_a_blend_template(tmp_path, standard_dir):
     import bpy
     from footlandmarks import convert

@@ -294,6 +294,8 @@ def test_two_feet_apart_in_one_scan_give_one_foot_or_a_clear_error(template_2k, 
     alone = predict_landmarks(V, lm, own.vertices + (0 if kept_a else shift), template_faces=F, **FAST)
     e_pair, e_alone = (landmark_error(x.landmarks, truth, 1000.0)[0] for x in (r, alone))
     assert e_pair < e_alone + 1.0, (e_pair, e_alone)
+    other = predict_landmarks(V, lm, both, template_faces=F, other_foot=True, **FAST)
+    assert (other.scan_kept[:n_a].mean() > 0.99) == (not kept_a)   # the one left out before
     with pytest.raises(InputError, match="2 separate parts"):
         predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
     box = np.random.default_rng(0).uniform(-0.05, 0.05, (n_a, 3)) * [1.0, 1.0, 0.2] + a.vertices.mean(0) + [0, 0.2, 0]
@@ -333,7 +335,8 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
     (core.two_feet): the template's own side is kept (side="mirrored": the other foot), the
     other foot's points are left out, and a warning says so; the kept foot scores within
     1.5 mm of the same foot scanned alone (on ten pairs at 5k: 2.3-3.5 mm). Without the
-    split the old stretched fit and its warning come back; the foot alone gets neither."""
+    split the old stretched fit and its warning come back; the foot alone gets neither.
+    other_foot=True keeps the other foot, as side="mirrored" does for a left/right pair."""
     from footlandmarks.core.two_feet import TWO_FEET_WARNING
     from footlandmarks.scan_defects import add_other_foot
     V, F, lm = template_2k
@@ -351,9 +354,10 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
     assert r.side == "same" and e_pair < e_alone + 1.5, (e_pair, e_alone)
     assert r.scan_kept[:n_a].mean() > 0.95 and r.scan_kept[n_a:].mean() < 0.05
     assert np.array_equal(both, both0)
-    other = predict_landmarks(V, lm, both, template_faces=F, side="mirrored", **FAST)
-    assert other.side == "mirrored" and other.warnings[0].startswith(TWO_FEET_WARNING)
-    assert other.scan_kept[:n_a].mean() < 0.05 and other.scan_kept[n_a:].mean() > 0.95
+    for ask in (dict(side="mirrored"), dict(other_foot=True)):
+        other = predict_landmarks(V, lm, both, template_faces=F, **ask, **FAST)
+        assert other.side == "mirrored" and other.warnings[0].startswith(TWO_FEET_WARNING)
+        assert other.scan_kept[:n_a].mean() < 0.05 and other.scan_kept[n_a:].mean() > 0.95
     plain = predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
     assert any("stretched the template" in w for w in plain.warnings), plain.warnings
     assert landmark_error(plain.landmarks, ta["landmarks"], 1000.0)[0] > 50.0
