@@ -27,7 +27,9 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
             col.prop(s, "combine")
         box = layout.box()
         box.prop(s, "preset")
-        box.prop(s, "side")
+        row = box.row(align=True)
+        row.prop(s, "side")
+        row.prop(s, "other_foot", toggle=True)
         box.prop(s, "customize")
         sub = box.column(align=True)
         sub.enabled = s.customize

@@ -38,6 +38,10 @@ class RegistrationOptions:
                             description="ICP iterations per stiffness stage")
     snap: BoolProperty(name="Snap to Scan", default=False,
                        description="Project each predicted landmark onto the scan surface")
+    other_foot: BoolProperty(name="Other Foot", default=False,
+                             description="When the scan holds two feet: put the landmarks on the "
+                                         "one left out by default (the other side's, or the worse "
+                                         "fit of two same-side feet)")
     side: EnumProperty(name="Side", default='AUTO', items=[
         ('AUTO', "Detect", "Detect whether the scan is the template's side or the mirror image"),
         ('SAME', "Same as Template", "The scan is the same foot (left/right) as the template"),
@@ -50,13 +54,14 @@ class RegistrationOptions:
         description="With several templates: how their predictions become one")
 
 
-OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side", "combine")
+OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side", "combine",
+                "other_foot")
 
 
 def to_options(p) -> Options:
     """An Options from any RegistrationOptions holder (operator or scene settings)."""
     opts = Options.preset("paper" if p.preset == 'PAPER' else "ours")
-    changes = dict(snap_landmarks=bool(p.snap), side=p.side.lower())
+    changes = dict(snap_landmarks=bool(p.snap), side=p.side.lower(), other_foot=bool(p.other_foot))
     if p.customize:
         changes.update(n_nodes=int(p.n_nodes), k=int(p.k), alpha=float(p.alpha),
                        iterations=int(p.iterations))

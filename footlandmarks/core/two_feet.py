@@ -105,7 +105,8 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     how = "touching each other: they were cut apart where they touch" if whole is not None else "apart"
     chosen.warnings.insert(0, f"{TWO_FEET_WARNING} {how}; the landmarks are for {which} "
                               f"({len(mine)} of {len(X)} points), the other was left out "
-                              f"(other_foot={not opts.other_foot} gives that one)")
+                              f"(other_foot={not opts.other_foot}, in Blender \"Other Foot\" "
+                              f"{'off' if opts.other_foot else 'on'}, gives that one)")
     if floor_kept is not None:             # left out before the cut: the feet's fits never saw it
         chosen.warnings.insert(1, floor_warning(1.0 - float(floor_kept.mean())))
     return chosen

@@ -190,6 +190,19 @@ def test_panel_and_settings_registered():
     assert s.n_nodes == Options().n_nodes and s.k == Options().k and s.alpha == Options().alpha
 
 
+def test_panel_settings_reach_the_options():
+    """What the panel's toggles say is what the registration gets (props.to_options)."""
+    from footlandmarks.props import to_options
+    s = bpy.context.scene.footlandmarks
+    assert not to_options(s).other_foot and to_options(s).side == "auto"
+    s.other_foot, s.side, s.snap = True, 'MIRRORED', True
+    try:
+        o = to_options(s)
+        assert o.other_foot and o.side == "mirrored" and o.snap_landmarks
+    finally:
+        s.other_foot, s.side, s.snap = False, 'AUTO', False
+
+
 class _Recorder:
     """A stand-in for UILayout that accepts every call, so draw() runs headless."""
 
