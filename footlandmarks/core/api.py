@@ -24,7 +24,7 @@ from . import validate
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
-from .errors import InputError, SeveralPartsError
+from .errors import FootLandmarksError, InputError, SeveralPartsError
 from .geometry import (MIRROR, Similarity, even_subsample, faces_within, normalizing_similarity,
                        point_cloud_normals, spatial_order, subsample, vertex_normals)
 from .graph import build_graph, deform
@@ -123,13 +123,16 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     try:
         r = _predict(template_vertices, template_landmarks, target_points, template_faces,
                      target_faces, opts, method, progress, {}, crop_rounds=2)
-    except SeveralPartsError:
+    except SeveralPartsError as several:
         if not split:
             raise
-        r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
-                             template_faces, target_faces, progress, apart=True)
+        try:
+            r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
+                                 template_faces, target_faces, progress, apart=True)
+        except FootLandmarksError:         # a part that cannot be registered: not two feet
+            r = None
         if r is None:
-            raise
+            raise several
         return r
     if split and stretched(r.stretch, SPLIT_STRETCH):
         r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
