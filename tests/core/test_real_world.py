@@ -206,6 +206,30 @@ def test_real_left_and_right_scans_agree(data_dir):
     assert d.mean() < 5.0 and d.max() < 9.0, dict(zip(dis, d.round(1)))
 
 
+def test_a_real_scan_of_both_feet_gives_each_foot_as_scanned_alone(data_dir):
+    """The two real scans share one scanner frame (57 mm apart): as one mesh they were
+    refused as two parts. Now the left foot comes back (the FIND template is a left foot),
+    other_foot=True gives the right one, each as when that foot is registered alone."""
+    import os
+    from footlandmarks.batch import find_template_landmarks
+    from footlandmarks.core.meshio import read_mesh
+    find = os.path.join(data_dir, "find_template")
+    t = read_mesh(os.path.join(find, "template.obj"))
+    lm = find_template_landmarks(find, t.vertices)
+    feet = [read_mesh(os.path.join(data_dir, "scans", f"dupontgu_{s}_foot.stl")) for s in ("left", "right")]
+    n_left = len(feet[0].vertices)
+    X = np.vstack([f.vertices for f in feet])
+    FX = np.vstack([feet[0].faces, feet[1].faces + n_left])
+    for other, (side, foot) in ((False, ("left", feet[0])), (True, ("right", feet[1]))):
+        r = predict_landmarks(t.vertices, lm, X, template_faces=t.faces, target_faces=FX,
+                              template_side="left", other_foot=other)
+        assert r.target_side == side and r.warnings[0].startswith("the scan held two feet apart")
+        assert r.scan_kept[:n_left].all() != other and r.scan_kept[n_left:].all() == other
+        alone = predict_landmarks(t.vertices, lm, foot.vertices, template_faces=t.faces,
+                                  target_faces=foot.faces, template_side="left")
+        assert np.abs(r.landmark_array - alone.landmark_array).max() < 5e-4     # metres
+
+
 def with_leg(standard_dir, cid, template_landmarks, height):
     """A footbench case with `height` (m) of leg added above its ankle (scan_defects.add_leg)."""
     m, truth = load_case(standard_dir, cid)
