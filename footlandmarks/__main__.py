@@ -80,10 +80,11 @@ def main(argv=None) -> int:
 
 
 def exit_now(code: int) -> None:
-    """Exit with `code`. Under the bpy module, skip the interpreter's shutdown: the
-    bpy 4.2 LTS module (4.2.0 and 4.2.23 checked) segfaults there once any add-on has
-    registered a property callback (poll, update, dynamic enum items), so a finished
-    batch would report exit code 139 instead of 0/1/2. Our files are closed by then."""
+    """Exit with `code`. Under the bpy module, skip the interpreter's shutdown: there the
+    bpy 4.2 LTS module (4.2.0, 4.2.13, 4.2.23 checked) segfaults and 4.5.17 hangs once any
+    add-on has registered a property callback (poll, update, dynamic enum items), so a
+    finished batch reported exit code 139 instead of 0/1/2, or never returned. Our files
+    are closed by then."""
     if "bpy" in sys.modules:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -165,10 +165,6 @@ def _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
         labels = two_parts(X if floor is None else X[floor])
         if labels is None:
             return None
-        if floor is not None:                  # over all of X (the floor's own labels are unused)
-            full = np.zeros(len(X), int)
-            full[floor] = labels
-            labels = full
     chosen = one_foot_of_two(X, floor, opts, register, whole=whole, labels=labels)
     if chosen is not None:
         chosen.seconds = time.perf_counter() - t
@@ -256,6 +252,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                     lambda A, B: _rigid_stage(A, B, opts, method, rng, polish)[:2], rng)
             if worth_cropping(legged):
                 above = legged
+        r = None
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
             # better pose); what the caller gave is left as it was
@@ -274,7 +271,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 # the crop cut the scan in two: that was no leg but the bridge between two
                 # touching feet; go on uncropped (predict_landmarks then cuts them apart)
                 r = None
-        if above is not None and r is not None:
+        if r is not None:
             if not any(w.startswith(CROP_WARNING) for w in r.warnings):     # the last crop says it
                 left = 1.0 - keep.sum() / total
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "

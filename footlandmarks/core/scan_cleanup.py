@@ -1,8 +1,9 @@
 """What a scan may hold besides the one foot to register, and what to do about it.
 
 More points than the registration needs (a dense scan is thinned to a uniform subset), a
-floor it caught (left out), a second foot (refused with a clear error), more leg than the
-template has (found here, cropped by the api, which restarts the fit). Each threshold was
+floor it caught (left out), a second foot apart from the first (separate parts: refused,
+unless predict_landmarks can register both, core.two_feet), more leg than the template has
+(found here, cropped by the api, which restarts the fit). Each threshold was
 measured against the standard and hard footbench suites and the real scans (none of them
 triggers any of this) and against the defects of tools/scan_defects.py
 (docs/method-notes.md, docs/benchmarks.md "Scanner defects").

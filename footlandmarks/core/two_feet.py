@@ -58,8 +58,8 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     """The Result for one foot when the scan X holds two, else None.
 
     Two touching feet (whole: the Result of the one template stretched over all of X): cut
-    where they touch (touching_feet). Two feet apart (labels: 0/1 per point of X, from
-    scan_cleanup.two_parts): those parts. floor_kept: mask of X without its floor (None: no
+    where they touch (touching_feet). Two feet apart (labels: 0/1 per point of X less its
+    floor, from scan_cleanup.two_parts): those parts. floor_kept: mask of X without its floor (None: no
     floor). register(indices into X, options, step name) -> Result registers those points,
     its scan_kept over all of X. Each foot is registered with side="auto" and must fit like
     one foot (inside SPLIT_STRETCH), and a cut's two fits together must lie much closer to
@@ -75,16 +75,15 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
         labels = touching_feet(X[kept])
         if labels is None:
             return None
-    else:
-        labels = labels[kept]
     parts = [kept[labels == j] for j in (0, 1)]
     fits = [register(idx, opts.replace(side="auto"), f"{j + 1}/2") for j, idx in enumerate(parts)]
     if any(stretched(f.stretch, SPLIT_STRETCH) for f in fits):
         return None                        # not two feet after all
     if whole is not None:
         both = np.vstack([f.deformed_vertices for f in fits])
-        if (symmetric_fit_score(both, X[kept], trim=1.0)
-                > TWO_FEET_GAIN * symmetric_fit_score(whole.deformed_vertices, X[kept], trim=1.0)):
+        tree = cKDTree(X[kept])            # one scan tree for both scores
+        if (symmetric_fit_score(both, X[kept], trim=1.0, tree_x=tree) > TWO_FEET_GAIN
+                * symmetric_fit_score(whole.deformed_vertices, X[kept], trim=1.0, tree_x=tree)):
             return None
     wanted = "mirrored" if opts.side == "mirrored" else "same"
     match = [j for j, f in enumerate(fits) if f.side == wanted]
@@ -133,9 +132,8 @@ def touching_feet(X: np.ndarray) -> np.ndarray | None:
     side = _fiedler_cut(W)
     if side is None:
         return None
-    labels = np.zeros(n, int)
+    labels = np.full(n, -1)                # -1: a stray point, off the main component
     labels[main] = side
-    labels[np.setdiff1d(np.arange(n), main)] = -1
     parts = [P[labels == j] for j in (0, 1)]
     share = len(parts[0]) / (len(parts[0]) + len(parts[1]))
     if not PART_SHARE[0] <= share <= PART_SHARE[1]:
