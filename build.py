@@ -43,20 +43,25 @@ class BuildError(Exception):
 
 
 def blender_ext_tool() -> tuple[str, str | None]:
-    """Paths of blender_ext.py and Blender's tags.py inside the installed bpy wheel."""
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or not spec.submodule_search_locations:
-        raise BuildError("the bpy module is not installed here (pip install bpy==5.0.1); "
-                         "build.py uses Blender's own extension tool from it")
-    for root in spec.submodule_search_locations:
-        found = glob.glob(os.path.join(root, "*", "scripts", "addons_core", "bl_pkg", "cli",
-                                       "blender_ext.py"))
-        if found:
-            tool = found[0]
-            tags = os.path.join(os.path.dirname(tool), "..", "..", "..", "modules", "_bpy_internal",
-                                "extensions", "tags.py")
-            return tool, (os.path.normpath(tags) if os.path.isfile(tags) else None)
-    raise BuildError("blender_ext.py not found inside the bpy package")
+    """Paths of blender_ext.py and Blender's tags.py: from the Blender this runs inside (the
+    package test under a real Blender), else from the installed bpy wheel, found without
+    importing it (importing bpy costs a second)."""
+    if "bpy" in sys.modules:
+        roots = [sys.modules["bpy"].utils.system_resource('SCRIPTS')]
+    else:
+        spec = importlib.util.find_spec("bpy")
+        if spec is None or not spec.submodule_search_locations:
+            raise BuildError("the bpy module is not installed here (pip install bpy==5.0.1); "
+                             "build.py uses Blender's own extension tool from it")
+        roots = [s for root in spec.submodule_search_locations
+                 for s in sorted(glob.glob(os.path.join(root, "*", "scripts")))]
+    for scripts in roots:
+        tool = os.path.join(scripts, "addons_core", "bl_pkg", "cli", "blender_ext.py")
+        if os.path.isfile(tool):
+            tags = os.path.join(scripts, "modules", "_bpy_internal", "extensions", "tags.py")
+            return tool, (tags if os.path.isfile(tags) else None)
+    raise BuildError(f"Blender's extension tool (addons_core/bl_pkg/cli/blender_ext.py) not found "
+                     f"under {', '.join(roots) or 'the bpy package'}")
 
 
 def run(cmd: list[str], what: str) -> str:

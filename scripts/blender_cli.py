@@ -30,6 +30,6 @@ import importlib
 
 cli = importlib.import_module(pkg + ".__main__")
 # exit_now: flush and leave without the interpreter's shutdown, where the bpy modules 4.2 and
-# 4.5 crash or hang once an add-on registered property callbacks (not checked in a real
-# Blender binary: none runs here; skipping the shutdown costs nothing in a batch run)
+# 4.5 crash or hang once an add-on registered property callbacks; in a real Blender (Debian's
+# 4.3.2, .ci/real-blender) the exit codes 0 / 1 / 2 come through it, checked by the batch tests
 cli.exit_now(cli.main(argv))

@@ -43,3 +43,7 @@ def test_ci_runs_the_suite_on_both_ends():
         script = f.read()
     assert "-r requirements-dev.txt" in script and "-r requirements-blender-min.txt" in script
     assert script.count("-m pytest") >= 2
+    # and once more inside a real Blender binary, through the README's runner line
+    assert "\n.ci/real-blender" in script
+    with open(os.path.join(REPO, ".ci", "real-blender")) as f:
+        assert "--python tests/blender_runner.py" in f.read()

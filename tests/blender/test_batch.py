@@ -1,4 +1,5 @@
-"""The batch command end to end, as a user runs it (a subprocess with the bpy module)."""
+"""The batch command end to end, as a user runs it: a subprocess, `python -m footlandmarks`
+with the bpy module, or `blender -b --python scripts/blender_cli.py --` inside a real Blender."""
 import csv
 import json
 import os
@@ -12,9 +13,18 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def cli_command():
+    """How a user starts the command line here: inside a real Blender sys.executable is its
+    bare Python (no bpy), so the command goes through the Blender binary, as README says."""
+    import bpy
+    if bpy.app.binary_path:            # empty under the bpy module
+        return [bpy.app.binary_path, "-b", "--python", os.path.join(REPO, "scripts", "blender_cli.py"), "--"]
+    return [sys.executable, "-m", "footlandmarks"]
+
+
 def run_cli(*args, cwd):
     env = dict(os.environ, PYTHONPATH=REPO)
-    return subprocess.run([sys.executable, "-m", "footlandmarks", *args], capture_output=True,
+    return subprocess.run([*cli_command(), *args], capture_output=True,
                           text=True, cwd=cwd, env=env, timeout=300)
 
 

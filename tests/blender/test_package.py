@@ -30,7 +30,8 @@ class OnlyExtensionScipy(importlib.abc.MetaPathFinder):
         return spec
 sys.meta_path.insert(0, OnlyExtensionScipy())
 import bpy, numpy as np
-zip_path, tmpl_path, lm_path, case_path = sys.argv[1:5]
+zip_path, tmpl_path, lm_path, case_path = (sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv
+                                             else sys.argv[1:])[:4]
 bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
 mod = "bl_ext.user_default.footlandmarks"
 assert mod in bpy.context.preferences.addons, "extension not enabled after install"
@@ -76,7 +77,13 @@ def test_zip_installs_into_clean_blender_and_runs(linux_zip, standard_dir):
     env = dict(os.environ, BLENDER_USER_RESOURCES=user, PYTHONNOUSERSITE="1")
     env.pop("PYTHONPATH", None)
     src = os.path.join(standard_dir, "source")
-    p = subprocess.run([sys.executable, "-c", INSTALL_AND_RUN, linux_zip,
+    import bpy
+    # a fresh Blender process: this one's Python (bpy module) or, inside a real Blender, the binary
+    # (its sys.executable is a bare Python without bpy)
+    fresh = ([bpy.app.binary_path, "-b", "--factory-startup", "--python-exit-code", "1",
+              "--python-expr", INSTALL_AND_RUN, "--"] if bpy.app.binary_path
+             else [sys.executable, "-c", INSTALL_AND_RUN])
+    p = subprocess.run([*fresh, linux_zip,
                         os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
                         os.path.join(standard_dir, "cases", "case_001.ply")],
                        capture_output=True, text=True, env=env, cwd=user, timeout=600)
