@@ -20,7 +20,6 @@ import numpy as np
 from .core.errors import FootLandmarksError
 from .core.landmarks import read_landmarks, write_landmarks_csv, write_landmarks_json
 from .core.meshio import MESH_EXTENSIONS, read_mesh
-from .core.two_feet import TWO_FEET_WARNING
 from .progress import Progress
 
 
@@ -130,6 +129,7 @@ def predict_file(templates: list, scan_path: str, options, keep: bool, combine: 
            "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
            "energy": r.energy, "template": made["template"],
            "left_out_points": 0 if r.scan_kept is None else int((~r.scan_kept).sum()),
+           "feet_in_scan": r.feet_in_scan,
            "combine": combine if len(templates) > 1 else "", "warnings": " | ".join(r.warnings)}
     for k, v in r.measurement_values.items():
         row[f"measure_{k}"] = v if v is not None else ""
@@ -189,7 +189,7 @@ def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_b
                 write_result_files(out_dir, label, r, scan=os.path.basename(path))
                 print(f"{label}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}",
                       file=stream)
-                if both_feet and label == name and r.warnings and r.warnings[0].startswith(TWO_FEET_WARNING):
+                if both_feet and label == name and r.feet_in_scan == 2:
                     runs.append((f"{name}.other_foot", opts.replace(other_foot=not opts.other_foot)))
             except Exception as e:        # one bad scan never ends the batch
                 from .operators import UserError

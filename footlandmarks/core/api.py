@@ -79,6 +79,9 @@ class Result:
                                              # of two touching feet); None: all
     stretch: np.ndarray | None = None        # singular values of the fit's overall affine map
                                              # (diagnostics.stretch; a foot's fit: 0.7-1.3)
+    feet_in_scan: int = 1                    # 2: two feet were found in the scan and these
+                                             # landmarks are one's (other_foot=True: the other's);
+                                             # 1 otherwise, also with split_two_feet=False
 
     @property
     def landmarks(self) -> dict:
@@ -98,7 +101,8 @@ class Result:
         return {"method": self.method, "side": self.target_side or self.side,
                 "side_margin": self.side_margin, "iterations": self.iterations,
                 "energy": self.energy, "fit_residual": self.fit_residual, "coverage": self.coverage,
-                "scale": self.scale, "seconds": self.seconds, "warnings": list(self.warnings)}
+                "scale": self.scale, "seconds": self.seconds, "feet_in_scan": self.feet_in_scan,
+                "warnings": list(self.warnings)}
 
 
 def predict_landmarks(template_vertices, template_landmarks, target_points, *,

@@ -99,6 +99,7 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
         chosen = register(mine, opts, f"again, {why}")
     else:
         chosen, mine = fits[j], parts[j]
+    chosen.feet_in_scan = 2
     which = (f"the {chosen.target_side} foot" if chosen.target_side else
              "the foot on the template's side" if chosen.side == "same" else "the mirrored foot")
     how = "touching each other: they were cut apart where they touch" if whole is not None else "apart"

@@ -80,6 +80,7 @@ def test_batch_both_feet_writes_one_file_per_foot(tmp_path, standard_dir):
     rows = list(csv.DictReader(open(out / "summary.csv")))
     assert [r["scan"] for r in rows] == ["pair", "pair.other_foot", "single"]
     assert all(r["status"] == "ok" for r in rows)
+    assert [r["feet_in_scan"] for r in rows] == ["2", "2", "1"]
     feet = {"a": ta, "b": {k: np.add(v, shift) for k, v in tb.items()}}
     got = []
     for stem in ("pair", "pair.other_foot"):

@@ -311,6 +311,7 @@ def test_two_feet_apart_in_one_scan_give_one_foot_or_a_clear_error(template_2k, 
     both = np.vstack([a.vertices, b.vertices + shift])
     r = predict_landmarks(V, lm, both, template_faces=F, **FAST)
     assert r.warnings[0].startswith(TWO_FEET_WARNING + " apart"), r.warnings
+    assert r.feet_in_scan == 2 and r.summary()["feet_in_scan"] == 2
     n_a = len(a.vertices)
     kept_a = r.scan_kept[:n_a].mean() > 0.99
     assert kept_a != (r.scan_kept[n_a:].mean() > 0.99)          # exactly one foot kept
@@ -371,8 +372,9 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
     n_a = len(a.vertices)
     alone = predict_landmarks(V, lm, a.vertices, template_faces=F, **FAST)    # the foot by itself
     assert not any("stretched" in w or TWO_FEET_WARNING in w for w in alone.warnings)
+    assert alone.feet_in_scan == 1
     r = predict_landmarks(V, lm, both, template_faces=F, **FAST)
-    assert r.warnings[0].startswith(TWO_FEET_WARNING), r.warnings
+    assert r.warnings[0].startswith(TWO_FEET_WARNING) and r.feet_in_scan == 2, r.warnings
     assert not any("stretched the template" in w for w in r.warnings)
     e_alone, e_pair = (landmark_error(x.landmarks, ta["landmarks"], 1000.0)[0] for x in (alone, r))
     assert r.side == "same" and e_pair < e_alone + 1.5, (e_pair, e_alone)
@@ -384,6 +386,7 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
         assert other.scan_kept[:n_a].mean() < 0.05 and other.scan_kept[n_a:].mean() > 0.95
     plain = predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
     assert any("stretched the template" in w for w in plain.warnings), plain.warnings
+    assert plain.feet_in_scan == 1                     # not split: one (stretched) fit
     assert landmark_error(plain.landmarks, ta["landmarks"], 1000.0)[0] > 50.0
 
 
