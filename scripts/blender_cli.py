@@ -31,5 +31,5 @@ import importlib
 cli = importlib.import_module(pkg + ".__main__")
 # exit_now: flush and leave without the interpreter's shutdown, where the bpy modules 4.2 and
 # 4.5 crash or hang once an add-on registered property callbacks; in a real Blender (Debian's
-# 4.3.2, .ci/real-blender) the exit codes 0 / 1 / 2 come through it, checked by the batch tests
+# 4.3.2, .ci/py313-blenders) the exit codes 0 / 1 / 2 come through it, checked by the batch tests
 cli.exit_now(cli.main(argv))
