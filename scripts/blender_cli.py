@@ -28,8 +28,26 @@ if pkg is None:
     pkg = "footlandmarks"
 import importlib
 
-cli = importlib.import_module(pkg + ".__main__")
+try:
+    cli = importlib.import_module(pkg + ".__main__")
+except ImportError as e:  # Blender would print the traceback and still exit 0
+    what = "scipy" if (e.name or "").startswith("scipy") else "footlandmarks"
+    print(f"error: {what} cannot be imported in this Blender ({e}). Install the extension zip "
+          "(Edit > Preferences > Get Extensions > Install from Disk, or blender --command "
+          "extension install-file -r user_default -e <zip>) and enable it, or run this script "
+          "from a footlandmarks checkout with scipy importable by Blender's Python.",
+          file=sys.stderr)
+    sys.stderr.flush()
+    os._exit(2)
 # exit_now: flush and leave without the interpreter's shutdown, where the bpy modules 4.2 and
 # 4.5 crash or hang once an add-on registered property callbacks; in a real Blender (Debian's
 # 4.3.2, .ci/py313-blenders) the exit codes 0 / 1 / 2 come through it, checked by the batch tests
-cli.exit_now(cli.main(argv))
+try:
+    code = cli.main(argv)
+except SystemExit as e:   # argparse: --help, a usage error
+    code = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+except Exception:         # a bug: its traceback, and a failing exit code (Blender's would be 0)
+    import traceback
+    traceback.print_exc()
+    code = 1
+cli.exit_now(code)

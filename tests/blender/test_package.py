@@ -107,3 +107,44 @@ def test_validation_failure_stops_the_build(tmp_path, monkeypatch):
     with pytest.raises(build.BuildError, match="tagline"):
         build.build(["linux-x64"], str(tmp_path / "dist"), str(tmp_path / "w"), str(tmp_path / "s"))
     assert not list((tmp_path / "dist").glob("*.zip"))
+
+
+def _blender_binary():
+    import bpy
+    return bpy.app.binary_path       # empty under the bpy module
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="installs the linux-x64 zip")
+@pytest.mark.skipif(not _blender_binary(), reason="the `blender --command` install line needs a "
+                    "Blender binary (runs under .ci/py313-blenders)")
+def test_readme_install_line_then_batch_uses_the_installed_extension(linux_zip, standard_dir, tmp_path):
+    """The README's headless path in a real Blender: `blender --command extension install-file
+    -r user_default -e <zip>`, then `blender -b --python scripts/blender_cli.py -- batch ...`.
+    blender_cli.py runs here from a folder of its own, without this checkout beside it: before
+    the install it must say so (exit 2), after it a result proves the installed extension (and
+    its scipy wheel) did the work."""
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"), PYTHONNOUSERSITE="1")
+    env.pop("PYTHONPATH", None)
+    alone = tmp_path / "cli"
+    alone.mkdir()
+    shutil.copy(os.path.join(REPO, "scripts", "blender_cli.py"), alone)
+    cli = [_blender_binary(), "-b", "--python", str(alone / "blender_cli.py"), "--"]
+    # before the install: a clear error and exit 2 (Blender itself exits 0 after a traceback)
+    p = subprocess.run([*cli, "demo"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert p.returncode == 2 and "footlandmarks cannot be imported in this Blender" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+    p = subprocess.run([_blender_binary(), "--command", "extension", "install-file", "-r",
+                        "user_default", "-e", linux_zip], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert p.returncode == 0 and 'Installed "footlandmarks"' in p.stdout, p.stdout + p.stderr
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    shutil.copy(os.path.join(standard_dir, "cases", "case_003.ply"), scans)
+    src = os.path.join(standard_dir, "source")
+    p = subprocess.run([*cli, "batch", "--template", os.path.join(src, "template_2k.ply"), "--landmarks",
+                        os.path.join(src, "template_landmarks.json"), "--scans", str(scans),
+                        "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "Traceback" not in p.stdout + p.stderr
+    assert (tmp_path / "out" / "case_003.landmarks.json").is_file()
