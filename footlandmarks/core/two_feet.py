@@ -68,8 +68,9 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     of two same-side feet the better fit), or the other one with opts.other_foot;
     the points near the contact go to the foot whose fitted template is nearer, and the
     kept foot is fitted again when that moved more than REFIT_MOVED of its points, or with
-    the caller's side when that was fixed. Two or three more registrations, on such scans
-    only."""
+    the caller's side when that was fixed (that side is the picked foot's: the other foot,
+    other_foot=True, keeps the side its own fit found). Two or three more registrations, on
+    such scans only."""
     kept = np.arange(len(X)) if floor_kept is None else np.flatnonzero(floor_kept)
     if labels is None:
         labels = touching_feet(X[kept])
@@ -94,9 +95,13 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     # feet tell better whose they are (mean over 30 pairs 3.70 -> 3.14 mm)
     near = np.stack([cKDTree(f.deformed_vertices).query(X[kept])[0] for f in fits])
     mine = kept[np.argmin(near, axis=0) == j]
-    if opts.side != "auto" or len(np.setxor1d(mine, parts[j])) > REFIT_MOVED * len(parts[j]):
-        why = "side as asked" if opts.side != "auto" else "contact refined"
-        chosen = register(mine, opts, f"again, {why}")
+    # a side the caller fixed is the side of the foot it picks; the other foot (other_foot)
+    # keeps the side its own fit found (forcing the caller's on it gave it mirrored landmarks)
+    own_side = opts.side != "auto" and not opts.other_foot
+    ask = opts.replace(side=fits[j].side) if opts.side != "auto" and opts.other_foot else opts
+    if own_side or len(np.setxor1d(mine, parts[j])) > REFIT_MOVED * len(parts[j]):
+        why = "side as asked" if own_side else "contact refined"
+        chosen = register(mine, ask, f"again, {why}")
     else:
         chosen, mine = fits[j], parts[j]
     chosen.feet_in_scan = 2

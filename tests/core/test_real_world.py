@@ -380,10 +380,20 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
     assert r.side == "same" and e_pair < e_alone + 1.5, (e_pair, e_alone)
     assert r.scan_kept[:n_a].mean() > 0.95 and r.scan_kept[n_a:].mean() < 0.05
     assert np.array_equal(both, both0)
-    for ask in (dict(side="mirrored"), dict(other_foot=True)):
+    mirrored = None
+    # a fixed side picks the foot; other_foot then gives the other one with its own side (the
+    # caller's side forced onto it gave mirrored landmarks, 60-180 mm off)
+    for ask, side, like in ((dict(side="mirrored"), "mirrored", None), (dict(other_foot=True), "mirrored", "m"),
+                            (dict(side="same", other_foot=True), "mirrored", "m"),
+                            (dict(side="mirrored", other_foot=True), "same", r)):
         other = predict_landmarks(V, lm, both, template_faces=F, **ask, **FAST)
-        assert other.side == "mirrored" and other.warnings[0].startswith(TWO_FEET_WARNING)
-        assert other.scan_kept[:n_a].mean() < 0.05 and other.scan_kept[n_a:].mean() > 0.95
+        mirrored = mirrored or other
+        assert other.side == side and other.warnings[0].startswith(TWO_FEET_WARNING), ask
+        right = side == "mirrored"
+        assert (other.scan_kept[:n_a].mean() < 0.05) == right and (other.scan_kept[n_a:].mean() > 0.95) == right
+        if like is not None:
+            ref = mirrored if like == "m" else like
+            assert np.linalg.norm(other.landmark_array - ref.landmark_array, axis=1).mean() < 0.003, ask
     plain = predict_landmarks(V, lm, both, template_faces=F, split_two_feet=False, **FAST)
     assert any("stretched the template" in w for w in plain.warnings), plain.warnings
     assert plain.feet_in_scan == 1                     # not split: one (stretched) fit
