@@ -106,8 +106,10 @@ def list_scans(scan_dir: str) -> list[str]:
     return scans
 
 
-def predict_file(templates: list, scan_path: str, options, keep: bool, combine: str = "best"):
-    """Register the template(s) onto one scan file; returns (summary row, result)."""
+def predict_file(templates: list, scan_path: str, options, keep: bool, combine: str = "best",
+                 both_feet: bool = False, result=None):
+    """Register the template(s) onto one scan file; returns (summary row, result, the other
+    foot's Result or None). both_feet, result: as operators.run_prediction."""
     import bpy
     from . import convert
     from .operators import UserError, run_prediction
@@ -117,7 +119,7 @@ def predict_file(templates: list, scan_path: str, options, keep: bool, combine: 
     scan = convert.object_from_numpy(name, mesh.vertices, mesh.faces, bpy.context.scene.collection)
     try:
         made = run_prediction(bpy.context, templates[0], scan, options, extra_templates=templates[1:],
-                              combine=combine)
+                              combine=combine, both_feet=both_feet, result=result)
     except UserError:
         if not keep:
             _remove(scan)
@@ -144,7 +146,7 @@ def predict_file(templates: list, scan_path: str, options, keep: bool, combine: 
             _remove(ob)
         bpy.data.collections.remove(made["collection"])
         _remove(scan)
-    return row, r
+    return row, r, made["other_foot"]
 
 
 def write_result_files(out_dir, name, r, **extra):
@@ -169,8 +171,9 @@ def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_b
               object_name=None, all_templates=False, stream=sys.stdout, combine: str = "best",
               both_feet: bool = False) -> int:
     """Returns the number of scans that failed. both_feet: a scan holding two feet (one was
-    kept, core.two_feet) is registered again for the other one, written as
-    <scan>.other_foot.landmarks.json/.csv and its own summary row."""
+    kept, core.two_feet) also gives the other one, written as <scan>.other_foot.landmarks.json
+    /.csv and its own summary row: from the same pass (core.predict_feet) with one template,
+    registered again with other_foot toggled with several."""
     require_bpy()
     import bpy
     templates = load_templates(template_paths, landmark_paths, object_name, all_templates)
@@ -180,17 +183,18 @@ def run_batch(template_paths, landmark_paths, scan_dir, out_dir, options, save_b
     bar = Progress(len(scans))
     for path in scans:
         name = os.path.splitext(os.path.basename(path))[0]
-        runs = [(name, options)]
+        runs = [(name, options, None)]
         while runs:
-            label, opts = runs.pop(0)
+            label, opts, given = runs.pop(0)
             try:
-                row, r = predict_file(templates, path, opts, keep=save_blend, combine=combine)
+                row, r, other = predict_file(templates, path, opts, keep=save_blend, combine=combine,
+                                             both_feet=both_feet and label == name, result=given)
                 row["scan"] = label
                 write_result_files(out_dir, label, r, scan=os.path.basename(path))
-                print(f"{label}: ok, {row['seconds']:.1f} s, fit residual {row['fit_residual']:.3g}",
-                      file=stream)
+                took = f"{row['seconds']:.1f} s" if given is None else f"from {name}'s pass"
+                print(f"{label}: ok, {took}, fit residual {row['fit_residual']:.3g}", file=stream)
                 if both_feet and label == name and r.feet_in_scan == 2:
-                    runs.append((f"{name}.other_foot", opts.replace(other_foot=not opts.other_foot)))
+                    runs.append((f"{name}.other_foot", opts.replace(other_foot=not opts.other_foot), other))
             except Exception as e:        # one bad scan never ends the batch
                 from .operators import UserError
                 msg = str(e) if isinstance(e, (UserError, FootLandmarksError)) else f"{type(e).__name__}: {e}"

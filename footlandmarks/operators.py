@@ -13,7 +13,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import convert
-from .core import FootLandmarksError, predict_landmarks
+from .core import FootLandmarksError, predict_feet, predict_landmarks
 from .core.geometry import faces_within
 from .core.templates import Template, predict_with_templates
 from .core.landmarks import read_landmarks as read_landmark_file
@@ -83,25 +83,33 @@ def _template_arrays(template, depsgraph):
 
 
 def run_prediction(context, template, target, options, progress=None, extra_templates=(),
-                   combine: str = "best") -> dict:
+                   combine: str = "best", both_feet: bool = False, result=None) -> dict:
     """Register template (and any extra templates) onto target and write the results.
 
     With extra templates every one is registered, the best fit is written, and
     each landmark Empty gets the spread of the templates' predictions as its
     confidence figure. Returns what was made. Raises UserError for a scene the
-    registration cannot use.
+    registration cannot use. both_feet (one template): a scan holding two feet also gives
+    the other foot's Result, unwritten, as made["other_foot"] (core.predict_feet: one pass);
+    result: write this Result (such an other foot's, on the same scan) instead of registering.
     """
     depsgraph = context.evaluated_depsgraph_get()
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
     X, FX = convert.world_mesh(target, depsgraph)
     if len(X) == 0:
         raise UserError(f"the mesh '{target.name}' is empty: it has no vertices")
-    spread, quality = None, None
+    spread, quality, other_foot = None, None, None
     try:
-        if len(templates) == 1:
+        if result is not None:
             t = templates[0]
-            result = predict_landmarks(t.vertices, t.landmarks, X, template_faces=t.faces,
-                                       target_faces=FX, options=options, progress=progress)
+        elif len(templates) == 1:
+            t = templates[0]
+            kw = dict(template_faces=t.faces, target_faces=FX, options=options, progress=progress)
+            if both_feet:
+                feet = predict_feet(t.vertices, t.landmarks, X, **kw)
+                result, other_foot = feet[0], (feet[1] if len(feet) > 1 else None)
+            else:
+                result = predict_landmarks(t.vertices, t.landmarks, X, **kw)
         else:
             multi = predict_with_templates(templates, X, target_faces=FX, options=options)
             result, spread, quality = multi.combined(combine, X, FX), multi.spread, multi.fit_quality
@@ -140,7 +148,7 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
         left_out["footlandmarks_left_out_points"] = int(gone.sum())
         left_out.display_type = 'WIRE'
     return {"collection": col, "empties": empties, "fit": fit, "result": result, "spread": spread,
-            "fit_quality": quality, "template": t.name, "left_out": left_out}
+            "fit_quality": quality, "template": t.name, "left_out": left_out, "other_foot": other_foot}
 
 
 def templates_in(collection_name: str, exclude) -> list:

@@ -123,6 +123,26 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     Never modifies the arrays passed in.
     """
     opts = (options or Options()).replace(**overrides).validate()
+    return _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
+                         target_faces, method, progress, both=False)[0]
+
+
+def predict_feet(template_vertices, template_landmarks, target_points, *, template_faces=None,
+                 target_faces=None, options: Options | None = None, method: str = "graph",
+                 progress=None, **overrides) -> list:
+    """Every foot in the scan: [Result] for one foot; for a scan holding two (feet_in_scan ==
+    2), [the foot predict_landmarks gives, the one it leaves out], the same two Results as
+    predict_landmarks with other_foot False and True, from one pass (both feet's fits are
+    made once: 4 registrations against 7 for the two calls on touching feet, 2 against 4 apart).
+    Arguments as predict_landmarks."""
+    opts = (options or Options()).replace(**overrides).validate()
+    return _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
+                         target_faces, method, progress, both=True)
+
+
+def _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
+                  target_faces, method, progress, both) -> list:
+    """predict_landmarks (both=False: one Result in the list) or predict_feet."""
     split = method == "graph" and opts.split_two_feet
     try:
         r = _predict(template_vertices, template_landmarks, target_points, template_faces,
@@ -131,24 +151,25 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         if not split:
             raise
         try:
-            r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
-                                 template_faces, target_faces, progress, apart=True)
+            feet = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
+                                    template_faces, target_faces, progress, apart=True, both=both)
         except FootLandmarksError:         # a part that cannot be registered: not two feet
-            r = None
-        if r is None:
+            feet = None
+        if feet is None:
             raise several
-        return r
+        return feet
     if split and stretched(r.stretch, SPLIT_STRETCH):
-        r = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
-                             template_faces, target_faces, progress, whole=r) or r
-    return r
+        return _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
+                                template_faces, target_faces, progress, whole=r, both=both) or [r]
+    return [r]
 
 
 def _one_of_two_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
-                     target_faces, progress, whole=None, apart=False) -> Result | None:
+                     target_faces, progress, whole=None, apart=False, both=False) -> list | None:
     """core.two_feet.one_foot_of_two on the caller's scan less its floor, registering each
     foot like predict_landmarks does: feet touching (whole: the stretched fit over both) or
-    apart (separate parts, scan_cleanup.two_parts)."""
+    apart (separate parts, scan_cleanup.two_parts). [the foot asked for], with both=True
+    [it, the other]; None when the scan does not hold two feet."""
     t = time.perf_counter() - (whole.seconds if whole is not None else 0.0)
     X = validate.points(target_points, "target")
     FX = validate.faces(target_faces, len(X), "target")
@@ -169,10 +190,13 @@ def _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
         labels = two_parts(X if floor is None else X[floor])
         if labels is None:
             return None
-    chosen = one_foot_of_two(X, floor, opts, register, whole=whole, labels=labels)
-    if chosen is not None:
-        chosen.seconds = time.perf_counter() - t
-    return chosen
+    feet = one_foot_of_two(X, floor, opts, register, whole=whole, labels=labels, both=both)
+    if feet is None:
+        return None
+    feet = feet if both else [feet]
+    for f in feet:                             # the whole call's time (the feet share the fits)
+        f.seconds = time.perf_counter() - t
+    return feet
 
 
 def _predict(template_vertices, template_landmarks, target_points, template_faces, target_faces,

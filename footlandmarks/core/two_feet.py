@@ -54,8 +54,9 @@ def stretched(singular_values, limits=STRETCH_LIMITS) -> bool:
 
 
 def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register, whole=None,
-                    labels=None):
-    """The Result for one foot when the scan X holds two, else None.
+                    labels=None, both=False):
+    """The Result for one foot when the scan X holds two, else None; both=True: the two
+    Results, [the one asked for, the other] (as with other_foot toggled), from the same fits.
 
     Two touching feet (whole: the Result of the one template stretched over all of X): cut
     where they touch (touching_feet). Two feet apart (labels: 0/1 per point of X less its
@@ -70,7 +71,7 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     kept foot is fitted again when that moved more than REFIT_MOVED of its points, or with
     the caller's side when that was fixed (that side is the picked foot's: the other foot,
     other_foot=True, keeps the side its own fit found). Two or three more registrations, on
-    such scans only."""
+    such scans only (one or two more for the second foot with both=True)."""
     kept = np.arange(len(X)) if floor_kept is None else np.flatnonzero(floor_kept)
     if labels is None:
         labels = touching_feet(X[kept])
@@ -81,33 +82,41 @@ def one_foot_of_two(X: np.ndarray, floor_kept: np.ndarray | None, opts, register
     if any(stretched(f.stretch, SPLIT_STRETCH) for f in fits):
         return None                        # not two feet after all
     if whole is not None:
-        both = np.vstack([f.deformed_vertices for f in fits])
+        both_fits = np.vstack([f.deformed_vertices for f in fits])
         tree = cKDTree(X[kept])            # one scan tree for both scores
-        if (symmetric_fit_score(both, X[kept], trim=1.0, tree_x=tree) > TWO_FEET_GAIN
+        if (symmetric_fit_score(both_fits, X[kept], trim=1.0, tree_x=tree) > TWO_FEET_GAIN
                 * symmetric_fit_score(whole.deformed_vertices, X[kept], trim=1.0, tree_x=tree)):
             return None
     wanted = "mirrored" if opts.side == "mirrored" else "same"
     match = [j for j, f in enumerate(fits) if f.side == wanted]
     j = match[0] if len(match) == 1 else int(np.argmin([f.fit_residual for f in fits]))
-    if opts.other_foot:
-        j = 1 - j
     # a cut leaves 0.2-8 % of the points near the contact on the wrong side; the fitted
     # feet tell better whose they are (mean over 30 pairs 3.70 -> 3.14 mm)
-    near = np.stack([cKDTree(f.deformed_vertices).query(X[kept])[0] for f in fits])
-    mine = kept[np.argmin(near, axis=0) == j]
+    nearer = np.argmin(np.stack([cKDTree(f.deformed_vertices).query(X[kept])[0] for f in fits]), axis=0)
+    feet = []
+    for other in ((opts.other_foot, not opts.other_foot) if both else (opts.other_foot,)):
+        k = 1 - j if other else j
+        feet.append(_one_foot(X, kept[nearer == k], parts[k], fits[k], opts.replace(other_foot=other),
+                              register, floor_kept, whole is not None))
+    return feet if both else feet[0]
+
+
+def _one_foot(X, mine, part, fit, opts, register, floor_kept, touching):
+    """The Result for the foot of `part` (fit: its first registration), its points `mine` as
+    the nearer-template test gives them; opts.other_foot: it is the foot not asked for."""
     # a side the caller fixed is the side of the foot it picks; the other foot (other_foot)
     # keeps the side its own fit found (forcing the caller's on it gave it mirrored landmarks)
     own_side = opts.side != "auto" and not opts.other_foot
-    ask = opts.replace(side=fits[j].side) if opts.side != "auto" and opts.other_foot else opts
-    if own_side or len(np.setxor1d(mine, parts[j])) > REFIT_MOVED * len(parts[j]):
+    ask = opts.replace(side=fit.side) if opts.side != "auto" and opts.other_foot else opts
+    if own_side or len(np.setxor1d(mine, part)) > REFIT_MOVED * len(part):
         why = "side as asked" if own_side else "contact refined"
         chosen = register(mine, ask, f"again, {why}")
     else:
-        chosen, mine = fits[j], parts[j]
+        chosen, mine = fit, part
     chosen.feet_in_scan = 2
     which = (f"the {chosen.target_side} foot" if chosen.target_side else
              "the foot on the template's side" if chosen.side == "same" else "the mirrored foot")
-    how = "touching each other: they were cut apart where they touch" if whole is not None else "apart"
+    how = "touching each other: they were cut apart where they touch" if touching else "apart"
     chosen.warnings.insert(0, f"{TWO_FEET_WARNING} {how}; the landmarks are for {which} "
                               f"({len(mine)} of {len(X)} points), the other was left out "
                               f"(other_foot={not opts.other_foot}, in Blender \"Other Foot\" "

@@ -400,6 +400,30 @@ def test_two_touching_feet_are_cut_apart_and_one_foot_kept(template_2k, standard
     assert landmark_error(plain.landmarks, ta["landmarks"], 1000.0)[0] > 50.0
 
 
+def test_predict_feet_gives_both_feet_of_a_scan_from_one_pass(template_2k, standard_dir):
+    """predict_feet: for two feet, touching or apart, [the foot predict_landmarks gives, the one
+    other_foot=True gives], the same Results (landmarks, points kept, warnings) from one pass;
+    for one foot, [predict_landmarks' Result]."""
+    from footlandmarks.core import predict_feet
+    from footlandmarks.scan_defects import add_other_foot
+    V, F, lm = template_2k
+    a, ta = load_case(standard_dir, "case_004")
+    b, tb = load_case(standard_dir, "case_011")
+    for gap in (0.0, 0.05):                                    # touching, 5 cm apart
+        both = add_other_foot(a.vertices, ta["landmarks"], b.vertices, tb["landmarks"], lm, gap=gap)
+        feet = predict_feet(V, lm, both, template_faces=F, **FAST)
+        calls = [predict_landmarks(V, lm, both, template_faces=F, other_foot=o, **FAST) for o in (False, True)]
+        assert len(feet) == 2 and [f.feet_in_scan for f in feet] == [2, 2]
+        assert [f.side for f in feet] == ["same", "mirrored"]
+        for f, g in zip(feet, calls):
+            np.testing.assert_allclose(f.landmark_array, g.landmark_array, atol=1e-9)
+            assert np.array_equal(f.scan_kept, g.scan_kept) and f.warnings == g.warnings
+    single = predict_feet(V, lm, a.vertices, template_faces=F, **FAST)
+    assert len(single) == 1 and single[0].feet_in_scan == 1 and single[0].scan_kept is None
+    np.testing.assert_allclose(single[0].landmark_array,
+                               predict_landmarks(V, lm, a.vertices, template_faces=F, **FAST).landmark_array)
+
+
 def test_touching_feet_cut_finds_the_contact_and_leaves_single_feet_whole(standard_dir, template_2k):
     """core.two_feet.touching_feet: a cut for two feet touching (or pressed 5 mm into each
     other), each foot's points on one side; most single feet are not cut (33 of the 40
