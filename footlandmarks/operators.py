@@ -83,7 +83,8 @@ def _template_arrays(template, depsgraph):
 
 
 def run_prediction(context, template, target, options, progress=None, extra_templates=(),
-                   combine: str = "best", both_feet: bool = False, result=None) -> dict:
+                   combine: str = "best", both_feet: bool = False, result=None,
+                   collection_name: str | None = None) -> dict:
     """Register template (and any extra templates) onto target and write the results.
 
     With extra templates every one is registered, the best fit is written, and
@@ -92,6 +93,7 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
     registration cannot use. both_feet (one template): a scan holding two feet also gives
     the other foot's Result, unwritten, as made["other_foot"] (core.predict_feet: one pass);
     result: write this Result (such an other foot's, on the same scan) instead of registering.
+    collection_name: the results' collection (default "Landmarks <scan>").
     """
     depsgraph = context.evaluated_depsgraph_get()
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
@@ -116,7 +118,7 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
             t = next(tp for tp in templates if tp.name == multi.chosen)
     except FootLandmarksError as e:
         raise UserError(str(e)) from None
-    col = convert.new_collection(f"Landmarks {target.name}")
+    col = convert.new_collection(collection_name or f"Landmarks {target.name}")
     extra = {"distance_to_scan": result.landmark_distance,
              "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()}}
     if spread is not None:
@@ -193,7 +195,12 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                 extra = [o for o in templates_in(self.templates, target) if o is not template]
             made = run_prediction(context, template, target, to_options(self),
                                   progress=lambda f, stage: wm.progress_update(int(100 * f)),
-                                  extra_templates=extra, combine=self.combine.lower())
+                                  extra_templates=extra, combine=self.combine.lower(),
+                                  both_feet=self.both_feet)
+            other = made["other_foot"]
+            if other is not None:              # the second foot of the same pass, written too
+                run_prediction(context, template, target, to_options(self), result=other,
+                               collection_name=f"Landmarks {target.name} (other foot)")
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
@@ -203,6 +210,12 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         worst = max(r.landmark_distance.values())
         for w in r.warnings:
             self.report({'WARNING'}, w)
+        if self.both_feet and other is not None:
+            self.report({'INFO'}, f"Both feet: the other foot's landmarks are in 'Landmarks "
+                                  f"{target.name} (other foot)' ({other.side} side)")
+        elif self.both_feet and r.feet_in_scan == 2:
+            self.report({'WARNING'}, "Both Feet works with one template; with several, run again "
+                                     "with Other Foot for the second foot")
         side = "mirrored template (opposite foot)" if r.side == "mirrored" else "same side as template"
         if made["fit_quality"] is not None:
             side += (f"; best of {len(made['fit_quality'])} templates: '{made['template']}'"

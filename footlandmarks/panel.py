@@ -30,6 +30,7 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         row = box.row(align=True)
         row.prop(s, "side")
         row.prop(s, "other_foot", toggle=True)
+        row.prop(s, "both_feet", toggle=True)
         box.prop(s, "customize")
         sub = box.column(align=True)
         sub.enabled = s.customize

@@ -42,6 +42,9 @@ class RegistrationOptions:
                              description="When the scan holds two feet: put the landmarks on the "
                                          "one left out by default (the other side's, or the worse "
                                          "fit of two same-side feet)")
+    both_feet: BoolProperty(name="Both Feet", default=False,
+                            description="When the scan holds two feet: landmarks on both, each "
+                                        "foot's in a collection of its own (one pass; one template)")
     side: EnumProperty(name="Side", default='AUTO', items=[
         ('AUTO', "Detect", "Detect whether the scan is the template's side or the mirror image"),
         ('SAME', "Same as Template", "The scan is the same foot (left/right) as the template"),
@@ -55,7 +58,7 @@ class RegistrationOptions:
 
 
 OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side", "combine",
-                "other_foot")
+                "other_foot", "both_feet")           # both_feet: the operator's, not an Options field
 
 
 def to_options(p) -> Options:

@@ -283,3 +283,34 @@ def test_predict_with_a_template_collection(scene_with_find):
     for n in med:
         # two predictions p, q: the median is (p + q) / 2 and spread = |p - q| / 2
         assert np.linalg.norm(med[n] - best[n]) == pytest.approx(spread[n], abs=1e-5)
+
+
+def test_both_feet_puts_each_foots_landmarks_in_a_collection_of_its_own(template_2k, standard_dir):
+    """A scan of two feet (two left feet 15 cm apart) with the panel's Both Feet: from one
+    pass, two result collections, 12 Empties each on the scan, each set near its own foot's
+    truth; the scan untouched."""
+    V, F, lm = template_2k
+    tmpl = make_object("tmpl_2k", V, F)
+    annotate(tmpl, lm)
+    a, ta = load_case(standard_dir, "case_004")
+    b, tb = load_case(standard_dir, "case_011")
+    shift = a.vertices.mean(0) - b.vertices.mean(0) + [0.15, 0.15, 0.0]
+    scan = make_object("pair", np.vstack([a.vertices, b.vertices + shift]))
+    before = mesh_bytes(scan)
+    assert bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, both_feet=True,
+                                         **FAST) == {'FINISHED'}
+    bpy.context.view_layer.update()
+    cols = sorted(c.name for c in bpy.data.collections if c.name.startswith("Landmarks pair"))
+    assert cols == ["Landmarks pair", "Landmarks pair (other foot)"]
+    feet = {"a": ta["landmarks"], "b": {k: np.add(v, shift) for k, v in tb["landmarks"].items()}}
+    got = []
+    for name in cols:
+        em = {e["landmark_id"]: np.array(e.matrix_world.translation[:])
+              for e in bpy.data.collections[name].objects if "landmark_id" in e.keys()}
+        assert len(em) == 12
+        err = {k: np.mean([np.linalg.norm(em[n] - np.array(t[n])) for n in t]) * 1000 for k, t in feet.items()}
+        got.append(min(err, key=err.get))
+        assert min(err.values()) < 6.0, err
+    assert sorted(got) == ["a", "b"]                               # one set per foot
+    assert len([e for e in scan.children if "landmark_id" in e.keys()]) == 24
+    assert mesh_bytes(scan) == before
