@@ -84,16 +84,17 @@ def _template_arrays(template, depsgraph):
 
 def run_prediction(context, template, target, options, progress=None, extra_templates=(),
                    combine: str = "best", both_feet: bool = False, result=None,
-                   collection_name: str | None = None) -> dict:
+                   write_other_foot: bool = False) -> dict:
     """Register template (and any extra templates) onto target and write the results.
 
     With extra templates every one is registered, the best fit is written, and
     each landmark Empty gets the spread of the templates' predictions as its
     confidence figure. Returns what was made. Raises UserError for a scene the
     registration cannot use. both_feet (one template): a scan holding two feet also gives
-    the other foot's Result, unwritten, as made["other_foot"] (core.predict_feet: one pass);
-    result: write this Result (such an other foot's, on the same scan) instead of registering.
-    collection_name: the results' collection (default "Landmarks <scan>").
+    the other foot's Result as made["other_foot"] (core.predict_feet: one pass), written too
+    with write_other_foot (in "Landmarks <scan> (other foot)", what was made as
+    made["other_foot_made"]); result: write this Result (such an other foot's, on the same
+    scan) instead of registering.
     """
     depsgraph = context.evaluated_depsgraph_get()
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
@@ -118,7 +119,19 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
             t = next(tp for tp in templates if tp.name == multi.chosen)
     except FootLandmarksError as e:
         raise UserError(str(e)) from None
-    col = convert.new_collection(collection_name or f"Landmarks {target.name}")
+    made = _write_result(target, t, X, FX, result, f"Landmarks {target.name}", spread, quality)
+    made.update(result=result, spread=spread, fit_quality=quality, template=t.name,
+                other_foot=other_foot, other_foot_made=None)
+    if other_foot is not None and write_other_foot:    # the same arrays, no second conversion
+        made["other_foot_made"] = _write_result(target, t, X, FX, other_foot,
+                                                f"Landmarks {target.name} (other foot)", None, None)
+    return made
+
+
+def _write_result(target, t, X, FX, result, collection_name, spread, quality) -> dict:
+    """The objects of one Result on the scan `target` (X, FX: its world-space arrays; t: the
+    template's): landmark Empties, the shape-keyed fit, what was left out, in a new collection."""
+    col = convert.new_collection(collection_name)
     extra = {"distance_to_scan": result.landmark_distance,
              "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()}}
     if spread is not None:
@@ -149,8 +162,7 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
                                              faces_within(FX, gone), col)
         left_out["footlandmarks_left_out_points"] = int(gone.sum())
         left_out.display_type = 'WIRE'
-    return {"collection": col, "empties": empties, "fit": fit, "result": result, "spread": spread,
-            "fit_quality": quality, "template": t.name, "left_out": left_out, "other_foot": other_foot}
+    return {"collection": col, "empties": empties, "fit": fit, "left_out": left_out}
 
 
 def templates_in(collection_name: str, exclude) -> list:
@@ -196,11 +208,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             made = run_prediction(context, template, target, to_options(self),
                                   progress=lambda f, stage: wm.progress_update(int(100 * f)),
                                   extra_templates=extra, combine=self.combine.lower(),
-                                  both_feet=self.both_feet)
+                                  both_feet=self.both_feet, write_other_foot=True)
             other = made["other_foot"]
-            if other is not None:              # the second foot of the same pass, written too
-                run_prediction(context, template, target, to_options(self), result=other,
-                               collection_name=f"Landmarks {target.name} (other foot)")
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}

@@ -67,6 +67,12 @@ def find_template(data_dir):
     return m.vertices, m.faces, {n: m.vertices[i] for n, i in zip(NAMES, ids)}
 
 
+def blender_binary() -> str:
+    """The Blender executable when the tests run inside a real Blender; "" under the bpy module
+    (there sys.executable is the Python that has bpy; in a Blender it is a bare Python)."""
+    return bpy.app.binary_path
+
+
 def make_object(name, V, F=None, location=(0.0, 0.0, 0.0)):
     from footlandmarks import convert
     ob = convert.object_from_numpy(name, V, F, bpy.context.scene.collection)

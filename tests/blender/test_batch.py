@@ -10,15 +10,16 @@ import sys
 import numpy as np
 import pytest
 
+from tests.blender.conftest import blender_binary
+
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def cli_command():
-    """How a user starts the command line here: inside a real Blender sys.executable is its
-    bare Python (no bpy), so the command goes through the Blender binary, as README says."""
-    import bpy
-    if bpy.app.binary_path:            # empty under the bpy module
-        return [bpy.app.binary_path, "-b", "--python", os.path.join(REPO, "scripts", "blender_cli.py"), "--"]
+    """How a user starts the command line here: inside a real Blender through the binary and
+    scripts/blender_cli.py, as README says; with the bpy module `python -m footlandmarks`."""
+    if blender_binary():
+        return [blender_binary(), "-b", "--python", os.path.join(REPO, "scripts", "blender_cli.py"), "--"]
     return [sys.executable, "-m", "footlandmarks"]
 
 

@@ -16,6 +16,7 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, REPO)
 import build  # noqa: E402
+from tests.blender.conftest import blender_binary  # noqa: E402
 
 INSTALL_AND_RUN = r'''
 import importlib.abc, importlib.machinery, json, os, sys
@@ -77,11 +78,9 @@ def test_zip_installs_into_clean_blender_and_runs(linux_zip, standard_dir):
     env = dict(os.environ, BLENDER_USER_RESOURCES=user, PYTHONNOUSERSITE="1")
     env.pop("PYTHONPATH", None)
     src = os.path.join(standard_dir, "source")
-    import bpy
     # a fresh Blender process: this one's Python (bpy module) or, inside a real Blender, the binary
-    # (its sys.executable is a bare Python without bpy)
-    fresh = ([bpy.app.binary_path, "-b", "--factory-startup", "--python-exit-code", "1",
-              "--python-expr", INSTALL_AND_RUN, "--"] if bpy.app.binary_path
+    fresh = ([blender_binary(), "-b", "--factory-startup", "--python-exit-code", "1",
+              "--python-expr", INSTALL_AND_RUN, "--"] if blender_binary()
              else [sys.executable, "-c", INSTALL_AND_RUN])
     p = subprocess.run([*fresh, linux_zip,
                         os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
@@ -109,13 +108,8 @@ def test_validation_failure_stops_the_build(tmp_path, monkeypatch):
     assert not list((tmp_path / "dist").glob("*.zip"))
 
 
-def _blender_binary():
-    import bpy
-    return bpy.app.binary_path       # empty under the bpy module
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="installs the linux-x64 zip")
-@pytest.mark.skipif(not _blender_binary(), reason="the `blender --command` install line needs a "
+@pytest.mark.skipif(not blender_binary(), reason="the `blender --command` install line needs a "
                     "Blender binary (runs under .ci/py313-blenders)")
 def test_readme_install_line_then_batch_uses_the_installed_extension(linux_zip, standard_dir, tmp_path):
     """The README's headless path in a real Blender: `blender --command extension install-file
@@ -128,12 +122,12 @@ def test_readme_install_line_then_batch_uses_the_installed_extension(linux_zip, 
     alone = tmp_path / "cli"
     alone.mkdir()
     shutil.copy(os.path.join(REPO, "scripts", "blender_cli.py"), alone)
-    cli = [_blender_binary(), "-b", "--python", str(alone / "blender_cli.py"), "--"]
+    cli = [blender_binary(), "-b", "--python", str(alone / "blender_cli.py"), "--"]
     # before the install: a clear error and exit 2 (Blender itself exits 0 after a traceback)
     p = subprocess.run([*cli, "demo"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert p.returncode == 2 and "footlandmarks cannot be imported in this Blender" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
-    p = subprocess.run([_blender_binary(), "--command", "extension", "install-file", "-r",
+    p = subprocess.run([blender_binary(), "--command", "extension", "install-file", "-r",
                         "user_default", "-e", linux_zip], capture_output=True, text=True, env=env,
                        timeout=300)
     assert p.returncode == 0 and 'Installed "footlandmarks"' in p.stdout, p.stdout + p.stderr
