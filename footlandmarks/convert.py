@@ -141,3 +141,12 @@ def new_collection(base_name: str, parent_collection=None):
     col = bpy.data.collections.new(base_name)
     (parent_collection or bpy.context.scene.collection).children.link(col)
     return col
+
+
+def length_text(scene, value: float, precision: int = 3) -> str:
+    """A length in the scene's units as Blender shows them ("26.7 cm", "0.11 mm", '10.5"'):
+    the raw number of metres (0.0001071) is unreadable in a narrow sidebar."""
+    us = scene.unit_settings
+    if us.system == 'NONE':
+        return f"{value:.{precision}g}"
+    return bpy.utils.units.to_string(us.system, 'LENGTH', value * us.scale_length, precision=precision)

@@ -202,6 +202,9 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         wm.progress_begin(0, 100)
         try:
             template, target = resolve_objects(context, self.template, self.target)
+            # kept on the operator, so Adjust Last Operation and Repeat run on these two
+            # objects even where the panel's pickers or the selection say otherwise by then
+            self.template, self.target = template.name, target.name
             extra = []
             if self.templates:
                 extra = [o for o in templates_in(self.templates, target) if o is not template]
@@ -231,8 +234,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                      + (", landmarks = median over templates" if self.combine == 'MEDIAN' else ""))
         self.report({'INFO'}, f"Predicted {len(r.names)} landmarks on '{target.name}' in "
                               f"{time.perf_counter() - t0:.1f} s: {side}, fit residual "
-                              f"{r.fit_residual:.4g}, farthest landmark {worst:.4g} from the scan "
-                              "(scene units)")
+                              f"{convert.length_text(context.scene, r.fit_residual)}, farthest "
+                              f"landmark {convert.length_text(context.scene, worst)} from the scan")
         return {'FINISHED'}
 
 

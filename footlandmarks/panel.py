@@ -22,13 +22,13 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(s, "template")
         col.prop(s, "target")
-        col.prop(s, "templates")
+        col.prop(s, "templates", text="Extra")      # "More Templates" does not fit the sidebar
         if s.templates is not None:
             col.prop(s, "combine")
         box = layout.box()
         box.prop(s, "preset")
-        row = box.row(align=True)
-        row.prop(s, "side")
+        box.prop(s, "side")
+        row = box.row(align=True)                   # one row with Side squeezed it to "De..."
         row.prop(s, "other_foot", toggle=True)
         row.prop(s, "both_feet", toggle=True)
         box.prop(s, "customize")
@@ -37,9 +37,8 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         row = sub.row(align=True)
         row.prop(s, "n_nodes")
         row.prop(s, "k")
-        row = sub.row(align=True)
-        row.prop(s, "alpha")
-        row.prop(s, "iterations")
+        sub.prop(s, "alpha")                        # beside Iterations it showed "Alp..."
+        sub.prop(s, "iterations")
         box.prop(s, "snap")
         row = layout.row()
         row.scale_y = 1.4
@@ -66,15 +65,24 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
         if not empties:
             layout.label(text=f"'{ob.name}' has no landmark Empties", icon='INFO')
         col = layout.column(align=True)
+        scene = context.scene
+        if any(e.get("distance_to_scan") is not None for e in empties):
+            row = col.row()
+            row.label(text="Landmark")
+            row.label(text="To Scan")
+            if any(e.get("spread") is not None for e in empties):
+                row.label(text="Spread")
         for e in empties:
             row = col.row()
             row.label(text=convert.landmark_name(e), icon='EMPTY_DATA')
             d = e.get("distance_to_scan")
             if d is not None:
-                row.label(text=f"{d:.4g} from scan" + ("" if e.get("in_scan", 1) else " (unseen)"))
+                # unseen: the scan has no surface there, so the landmark is extrapolated
+                row.label(text=convert.length_text(scene, d, 2),
+                          icon='NONE' if e.get("in_scan", 1) else 'HIDE_ON')
             sp = e.get("spread")
             if sp is not None:
-                row.label(text=f"spread {sp:.3g}")
+                row.label(text=convert.length_text(scene, sp, 2))
         row = layout.row(align=True)
         row.operator("footlandmarks.import_landmarks", icon='IMPORT', text="Import")
         row.operator("footlandmarks.export_landmarks", icon='EXPORT', text="Export")
@@ -96,12 +104,14 @@ class FOOTLM_PT_measurements(_FootPanel, bpy.types.Panel):
         if fit is None:
             layout.label(text="Predict landmarks on this scan first", icon='INFO')
             return
-        layout.label(text=f"{fit.get('footlandmarks_target')}: side {fit.get('footlandmarks_side')}")
+        side = {"same": "same side as template", "mirrored": "opposite side (mirrored)"}
+        layout.label(text=f"{fit.get('footlandmarks_target')}: "
+                          f"{side.get(fit.get('footlandmarks_side'), fit.get('footlandmarks_side'))}")
         col = layout.column(align=True)
         for key in sorted(k for k in fit.keys() if k.startswith(MEASURE_PREFIX)):
             v = float(fit[key])
             name = key[len(MEASURE_PREFIX):].replace("_", " ")
-            text = f"{v:.1f} deg" if name == "big toe angle" else f"{v:.4g}"
+            text = f"{v:.1f}\u00b0" if name == "big toe angle" else convert.length_text(context.scene, v, 4)
             row = col.row()
             row.label(text=name)
             row.label(text=text)

@@ -67,6 +67,17 @@ def find_template(data_dir):
     return m.vertices, m.faces, {n: m.vertices[i] for n, i in zip(NAMES, ids)}
 
 
+@pytest.fixture(scope="session")
+def linux_zip(tmp_path_factory):
+    """The linux-x64 extension zip, built once per run (build.py, scipy wheels from wheels/)."""
+    import sys
+    sys.path.insert(0, REPO)
+    import build
+    zips = build.build(["linux-x64"], str(tmp_path_factory.mktemp("dist")), os.path.join(REPO, "wheels"),
+                       str(tmp_path_factory.mktemp("staging")))
+    return zips[0]
+
+
 def blender_binary() -> str:
     """The Blender executable when the tests run inside a real Blender; "" under the bpy module
     (there sys.executable is the Python that has bpy; in a Blender it is a bare Python)."""

@@ -212,6 +212,13 @@ class _Recorder:
     def __getattr__(self, name):
         def call(*args, **kwargs):
             self.calls.append((name, args, kwargs))
+            # what Blender's UILayout would only print in the sidebar: an unknown property or
+            # operator (tests/blender/test_panel_in_window.py sees the real thing)
+            if name == "prop":
+                assert args[1] in args[0].bl_rna.properties, f"no property {args[1]!r}"
+            if name == "operator":
+                mod, op = args[0].split(".")
+                getattr(getattr(bpy.ops, mod), op).get_rna_type()      # KeyError if unknown
             return _Recorder(self.calls) if name in ("row", "column", "box", "split") else _OpProps()
         return call
 
@@ -314,3 +321,20 @@ def test_both_feet_puts_each_foots_landmarks_in_a_collection_of_its_own(template
     assert sorted(got) == ["a", "b"]                               # one set per foot
     assert len([e for e in scan.children if "landmark_id" in e.keys()]) == 24
     assert mesh_bytes(scan) == before
+
+
+def test_lengths_are_shown_in_the_scenes_units():
+    """The panel's distances and measurements, and the operator's report, read like Blender's
+    own fields: metres as cm / mm, a millimetre scene the same, imperial in inches."""
+    from footlandmarks.convert import length_text
+    scene = bpy.context.scene
+    us = scene.unit_settings
+    assert length_text(scene, 0.2671, 4) == "26.71 cm"
+    assert length_text(scene, 0.000107, 2) == "0.11 mm"
+    us.scale_length = 0.001                       # a scene modelled in millimetres
+    assert length_text(scene, 267.1, 4) == "26.71 cm"
+    us.scale_length = 1.0
+    us.system = 'IMPERIAL'
+    assert length_text(scene, 0.254, 3) == "10\""
+    us.system = 'NONE'
+    assert length_text(scene, 0.2671, 3) == "0.267"

@@ -55,14 +55,6 @@ print("PACKAGE_OK", n, scipy.__version__, scipy.__file__)
 '''
 
 
-@pytest.fixture(scope="module")
-def linux_zip(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dist")
-    zips = build.build(["linux-x64"], str(out), os.path.join(REPO, "wheels"),
-                       str(tmp_path_factory.mktemp("staging")))
-    return zips[0]
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="installs the linux-x64 zip")
 def test_zip_installs_into_clean_blender_and_runs(linux_zip, standard_dir):
     assert os.path.basename(linux_zip) == "footlandmarks-0.1.0-linux-x64.zip"

@@ -1,0 +1,107 @@
+"""The sidebar panel in a Blender with a window: what headless runs never draw.
+
+The zip is installed with the README's `blender --command extension install-file`
+line into a fresh user folder, then a Blender with a window (a virtual X display,
+software GL) runs tests/blender/ui_session.py: the user's clicks as timer steps.
+Needs a Blender binary and xvfb-run, so it runs inside `.ci/py313-blenders` (Debian's
+Blender 4.3.2) and is skipped under the bpy module. FOOTLM_UI_SHOTS=DIR keeps the
+screenshots (xwd) for a person to look at.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.blender.conftest import NAMES, REPO, blender_binary
+
+pytestmark = [
+    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="installs the linux-x64 zip"),
+    pytest.mark.skipif(not blender_binary(), reason="needs a Blender binary with a window "
+                       "(runs under .ci/py313-blenders)"),
+    pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run (a virtual X display)"),
+]
+
+# what Blender prints where a panel's draw() or an operator fails in the UI
+UI_ERRORS = ("Traceback", "property not found", "Error: Python", "rna_uiItem", "unknown operator")
+
+
+@pytest.fixture(scope="module")
+def session(linux_zip, standard_dir, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ui")
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp / "user"), PYTHONNOUSERSITE="1")
+    env.pop("PYTHONPATH", None)
+    p = subprocess.run([blender_binary(), "--command", "extension", "install-file", "-r",
+                        "user_default", "-e", linux_zip], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    out = os.environ.get("FOOTLM_UI_SHOTS") or str(tmp / "out")
+    src = os.path.join(standard_dir, "source")
+    case = os.path.join(standard_dir, "cases", "case_004")          # a mesh case
+    p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1600x1400x24", blender_binary(),
+                        "--enable-event-simulate",     # the session's key presses are the only input
+                        "--python", os.path.join(REPO, "tests", "blender", "ui_session.py"),
+                        "--", os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
+                        case + ".ply", out], capture_output=True, text=True, env=env, cwd=str(tmp),
+                       timeout=600)
+    log = p.stdout + p.stderr
+    report_path = os.path.join(out, "report.json")
+    assert os.path.exists(report_path), f"exit {p.returncode}, no report:\n{log[-4000:]}"
+    with open(report_path) as f:
+        report = json.load(f)
+    with open(case + ".json") as f:
+        truth = json.load(f)["landmarks"]
+    return p.returncode, report, log, truth
+
+
+def test_the_users_session_runs_and_nothing_fails_in_the_ui(session):
+    code, report, log, _ = session
+    assert code == 0 and report.get("ok"), report.get("error", "") + log[-4000:]
+    assert report["addon"] == "bl_ext.user_default.footlandmarks"     # the installed zip, not a checkout
+    bad = [ln for ln in log.splitlines() if any(e in ln for e in UI_ERRORS)]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_foot_tab_draws_every_panel(session):
+    _, report, _, _ = session
+    assert report["category"] == "Foot"
+    before, after = report["draws_before_predict"], report["draws_after_predict"]
+    # the main panel and its two sub-panels were drawn by the window before any prediction
+    for name in ("FOOTLM_PT_main", "FOOTLM_PT_landmarks", "FOOTLM_PT_measurements"):
+        assert before.get(name, 0) >= 1, before
+        assert after[name] > before[name], (name, before, after)       # redrawn with the result
+
+
+def test_predict_from_the_sidebar_puts_landmarks_on_the_scan(session):
+    _, report, _, truth = session
+    assert report["template_empties"] == 12                              # the panel's Import
+    assert report["predict"] == ["FINISHED"]
+    got = report["scan_empties"]
+    assert sorted(got) == sorted(NAMES)
+    err_mm = np.mean([np.linalg.norm(np.subtract(got[n], truth[n])) for n in NAMES]) * 1000
+    assert err_mm < 8.0, err_mm                                          # footbench: ~3 mm
+    assert f"Landmarks {report['scan']}" in report["collections_after_predict"]
+
+
+def test_undo_takes_the_prediction_back_and_redo_restores_it(session):
+    _, report, _, _ = session
+    # Ctrl+Z: back to the template, its Empties and the scan, nothing else
+    assert report["collections_after_undo"] == ["Collection"]
+    assert report["objects_after_undo"] == sorted(
+        [report["template"], report["scan"], *report["template_empty_names"]])
+    assert report["scan_vertices_after_undo"] == report["scan_vertices_before"]
+    assert report["collections_after_redo"] == report["collections_after_predict"]   # Ctrl+Shift+Z
+
+
+def test_adjust_last_operation_reruns_predict_in_place(session):
+    """Changing a setting in the Adjust Last Operation panel replaces the result (Blender
+    undoes the run and repeats it on the same template and scan), it does not add one."""
+    _, report, _, _ = session
+    assert report["last_operator"] == "FOOTLANDMARKS_OT_predict"
+    assert report["undo_redo"] == ["FINISHED"]
+    assert report["collections_after_adjust"] == report["collections_after_predict"]
+    (before,), (after,) = report["fit_iterations_at_predict"], report["fit_iterations_after_adjust"]
+    assert after < before          # 3 iterations per soft stage instead of 5: the new value ran

@@ -1,0 +1,220 @@
+"""A designer's session in a Blender *with a window*, driven by timers (run by
+test_panel_in_window.py under a virtual X display; not a pytest module):
+
+    blender --enable-event-simulate --python tests/blender/ui_session.py -- TEMPLATE.ply LANDMARKS.json SCAN.ply OUT_DIR
+
+It uses the installed extension (the caller installed the zip into this Blender's
+user folder) the way a user does: File > Import of a template and a scan, the
+panel's Import of the landmarks, the sidebar's Foot tab, Predict Landmarks invoked
+from the sidebar, then Undo and Redo. Headless runs cannot see any of this: no
+panel is drawn there, no undo step is pushed, and a wrong property name in draw()
+only prints an error in the sidebar. Writes OUT_DIR/report.json (what was drawn,
+made, undone) and, where xwd and pnmtopng exist, screenshots; exits 0 when every
+step ran, 1 otherwise (the caller checks the report and the log).
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import traceback
+
+import faulthandler
+
+import bpy
+
+faulthandler.enable()     # a crash in the window prints where the Python side was
+
+ARGS = sys.argv[sys.argv.index("--") + 1:]
+TEMPLATE, LANDMARKS, SCAN, OUT = ARGS[:4]
+MOD = next((m for m in bpy.context.preferences.addons.keys() if m.endswith(".footlandmarks")), None)
+report = {"addon": MOD, "steps": [], "draws": {}, "shots": []}
+
+
+def finish(code):
+    with open(os.path.join(OUT, "report.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)      # quit_blender would ask nothing, but would also exit 0 after a failure
+
+
+def count_draws():
+    """Count each of our panels' draw() calls made by the window (Blender looks draw up on the
+    class at every redraw, so wrapping it here sees the real ones)."""
+    def counted(original, name):
+        # exactly (self, context): Blender sizes the call by the function's argument count,
+        # so a wrapper with extra defaulted arguments crashes it
+        def draw(self, context):
+            report["draws"][name] = report["draws"].get(name, 0) + 1
+            original(self, context)
+        return draw
+
+    for cls in sys.modules[MOD + ".panel"].classes:
+        cls.draw = counted(cls.draw, cls.__name__)
+
+
+def view3d():
+    win = bpy.context.window_manager.windows[0]
+    area = next(a for a in win.screen.areas if a.type == 'VIEW_3D')
+    region = next(r for r in area.regions if r.type == 'UI')
+    return win, area, region
+
+
+def main_region(area):
+    return next(r for r in area.regions if r.type == 'WINDOW')
+
+
+def redraw():
+    win, area, _ = view3d()
+    with bpy.context.temp_override(window=win, area=area):
+        bpy.ops.wm.redraw_timer(type='DRAW_WIN_SWAP', iterations=1)
+
+
+def shot(name):
+    """The X screen as a PNG (Blender's own screenshot reads a front buffer that the
+    software GL under Xvfb leaves black)."""
+    if not (shutil.which("xwd") and shutil.which("xwdtopnm") and shutil.which("pnmtopng")):
+        return
+    path = os.path.join(OUT, name)
+    subprocess.run(f"xwd -root -silent | xwdtopnm 2>/dev/null | pnmtopng > '{path}'", shell=True)
+    report["shots"].append(name)
+
+
+def step_import():
+    count_draws()
+    win, area, _ = view3d()
+    # each call with an undo step (True), as the menus and buttons push them
+    with bpy.context.temp_override(window=win, area=area):
+        bpy.ops.object.select_all(action='SELECT')
+        bpy.ops.object.delete('EXEC_DEFAULT', True)  # the startup cube, camera and light
+        bpy.ops.wm.ply_import('EXEC_DEFAULT', True, filepath=TEMPLATE)
+        tmpl = bpy.context.selected_objects[0]       # named after the file, as for a user
+        bpy.context.view_layer.objects.active = tmpl
+        assert bpy.ops.footlandmarks.import_landmarks('EXEC_DEFAULT', True, filepath=LANDMARKS) == {'FINISHED'}
+        bpy.ops.wm.ply_import('EXEC_DEFAULT', True, filepath=SCAN)
+        scan = bpy.context.selected_objects[0]
+    with bpy.context.temp_override(window=win, area=area, region=main_region(area)):
+        bpy.ops.view3d.view_all()                    # Home: frame both
+    area.spaces.active.show_region_ui = True         # View > Sidebar (N)
+    report["template"], report["scan"] = tmpl.name, scan.name
+    report["template_empties"] = sum("landmark_id" in e.keys() for e in tmpl.children)
+    report["template_empty_names"] = [e.name for e in tmpl.children]
+    report["scan_vertices_before"] = len(scan.data.vertices)
+
+
+def step_open_foot_tab():
+    _, _, region = view3d()
+    region.active_panel_category = "Foot"             # the sidebar's Foot tab
+    report["category"] = region.active_panel_category
+
+
+def step_pick_objects():
+    s = bpy.context.scene.footlandmarks                # what the two pickers set
+    s.template, s.target = bpy.data.objects[report["template"]], bpy.data.objects[report["scan"]]
+    bpy.context.view_layer.objects.active = s.target
+    report["draws_before_predict"] = dict(report["draws"])
+    return 1.5          # seconds: the sidebar's panels slide into place before the screenshot
+
+
+def step_before_predict_shot():
+    shot("1_panel.png")
+
+
+def step_predict():
+    win, area, region = view3d()
+    # what the panel's button does: the operator invoked from the sidebar region, with an
+    # undo step (True: a button pushes one, a script's call does not by default)
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        result = bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True)
+    report["predict"] = sorted(result)
+    scan = bpy.data.objects[report["scan"]]
+    report["scan_empties"] = {e["landmark_id"]: list(e.matrix_world.translation)
+                              for e in scan.children if "landmark_id" in e.keys()}
+    report["collections_after_predict"] = sorted(c.name for c in bpy.data.collections)
+    report["draws_at_predict"] = dict(report["draws"])
+    report["fit_iterations_at_predict"] = [o.get("footlandmarks_iterations") for o in bpy.data.objects
+                                           if o.get("footlandmarks_target")]
+    return 1.5
+
+
+def step_settle():
+    """Let the sidebar's panels slide to their new sizes (an animation the window's own timer
+    events drive, so it needs redraws spread over time) before a screenshot."""
+    view3d()[1].tag_redraw()
+    return 0.4
+
+
+def step_after_predict_shot():
+    report["draws_after_predict"] = dict(report["draws"])
+    shot("2_after_predict.png")
+
+
+def key(type, **mods):
+    """A key press and release as the user makes them, with the mouse over the 3D view
+    (Blender runs with --enable-event-simulate, so only these events arrive)."""
+    win, area, _ = view3d()
+    r = main_region(area)
+    win.event_simulate(type='MOUSEMOVE', value='NOTHING', x=r.x + r.width // 2, y=r.y + r.height // 2)
+    win.event_simulate(type=type, value='PRESS', **mods)
+    win.event_simulate(type=type, value='RELEASE', **mods)
+
+
+def step_undo():
+    key('Z', ctrl=True)                          # Ctrl+Z
+
+
+def step_after_undo():
+    report["collections_after_undo"] = sorted(c.name for c in bpy.data.collections)
+    report["objects_after_undo"] = sorted(o.name for o in bpy.data.objects)
+    report["scan_vertices_after_undo"] = len(bpy.data.objects[report["scan"]].data.vertices)
+    key('Z', ctrl=True, shift=True)              # Ctrl+Shift+Z: redo
+
+
+def step_after_redo():
+    report["collections_after_redo"] = sorted(c.name for c in bpy.data.collections)
+
+
+def step_adjust_last_operation():
+    """The Adjust Last Operation panel: change a setting of the last Predict (here: 3
+    iterations); Blender undoes it and runs it again with the new value."""
+    op = bpy.context.window_manager.operators[-1]
+    report["last_operator"] = op.bl_idname
+    op.properties.customize, op.properties.iterations = True, 3
+    win, area, _ = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=main_region(area)):
+        # True: as from the panel, the re-run pushes its undo step (a script's call would not)
+        report["undo_redo"] = sorted(bpy.ops.ed.undo_redo('EXEC_DEFAULT', True))
+    report["collections_after_adjust"] = sorted(c.name for c in bpy.data.collections)
+    report["fit_iterations_after_adjust"] = [o.get("footlandmarks_iterations") for o in bpy.data.objects
+                                             if o.get("footlandmarks_target")]
+
+
+STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
+         step_settle, step_settle, step_settle, step_after_predict_shot, step_adjust_last_operation,
+         step_undo, step_after_undo, step_after_redo]
+
+
+def run_next():
+    """One step per timer call, with the window redrawn in between (as a user's clicks are)."""
+    try:
+        if not STEPS:
+            report["ok"] = True
+            finish(0)
+        step = STEPS.pop(0)
+        delay = step() or 0.3
+        redraw()
+        report["steps"].append(step.__name__)
+    except Exception:
+        report["error"] = traceback.format_exc()
+        print(report["error"], file=sys.stderr)
+        finish(1)
+    return delay
+
+
+os.makedirs(OUT, exist_ok=True)
+if MOD is None:
+    report["error"] = "the footlandmarks extension is not enabled in this Blender"
+    finish(1)
+bpy.context.preferences.view.show_splash = False     # read before the splash would open
+bpy.app.timers.register(run_next, first_interval=1.0)
