@@ -190,6 +190,30 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                               description="Also register every annotated mesh in this collection and "
                                           "keep the best fit (per-landmark spread as confidence)")
 
+    def draw(self, context):
+        """Adjust Last Operation: the panel's layout, not every property in a flat list
+        (where Nodes... looked editable without Custom Settings and Combine without templates)."""
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        col = layout.column(align=True)
+        col.prop_search(self, "template", bpy.data, "objects")
+        col.prop_search(self, "target", bpy.data, "objects")
+        col.prop_search(self, "templates", bpy.data, "collections", text="Extra")
+        if self.templates:
+            col.prop(self, "combine")
+        layout.prop(self, "preset")
+        layout.prop(self, "side")
+        row = layout.row(align=True)
+        row.prop(self, "other_foot", toggle=True)
+        row.prop(self, "both_feet", toggle=True)
+        layout.prop(self, "customize")
+        sub = layout.column(align=True)
+        sub.enabled = self.customize
+        for name in ("n_nodes", "k", "alpha", "iterations"):
+            sub.prop(self, name)
+        layout.prop(self, "snap")
+
     def invoke(self, context, event):
         settings = getattr(context.scene, "footlandmarks", None)
         if settings is not None:

@@ -100,6 +100,7 @@ def test_adjust_last_operation_reruns_predict_in_place(session):
     """Changing a setting in the Adjust Last Operation panel replaces the result (Blender
     undoes the run and repeats it on the same template and scan), it does not add one."""
     _, report, _, _ = session
+    assert report["hud"] and report["draws_adjust_panel"] >= 1     # clicked open, our draw() ran
     assert report["last_operator"] == "FOOTLANDMARKS_OT_predict"
     assert report["undo_redo"] == ["FINISHED"]
     assert report["collections_after_adjust"] == report["collections_after_predict"]

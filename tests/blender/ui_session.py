@@ -50,7 +50,7 @@ def count_draws():
             original(self, context)
         return draw
 
-    for cls in sys.modules[MOD + ".panel"].classes:
+    for cls in (*sys.modules[MOD + ".panel"].classes, sys.modules[MOD + ".operators"].FOOTLM_OT_predict):
         cls.draw = counted(cls.draw, cls.__name__)
 
 
@@ -175,6 +175,24 @@ def step_after_redo():
     report["collections_after_redo"] = sorted(c.name for c in bpy.data.collections)
 
 
+def step_open_adjust_panel():
+    """Click the collapsed Adjust Last Operation panel (bottom left of the 3D view) open."""
+    win, area, _ = view3d()
+    hud = next((r for r in area.regions if r.type == 'HUD'), None)
+    report["hud"] = hud is not None and hud.width > 1
+    if report["hud"]:
+        x, y = hud.x + min(60, hud.width // 2), hud.y + hud.height // 2
+        win.event_simulate(type='MOUSEMOVE', value='NOTHING', x=x, y=y)
+        win.event_simulate(type='LEFTMOUSE', value='PRESS', x=x, y=y)
+        win.event_simulate(type='LEFTMOUSE', value='RELEASE', x=x, y=y)
+    return 1.0
+
+
+def step_adjust_panel_shot():
+    report["draws_adjust_panel"] = report["draws"].get("FOOTLM_OT_predict", 0)
+    shot("3_adjust_last_operation.png")
+
+
 def step_adjust_last_operation():
     """The Adjust Last Operation panel: change a setting of the last Predict (here: 3
     iterations); Blender undoes it and runs it again with the new value."""
@@ -191,7 +209,8 @@ def step_adjust_last_operation():
 
 
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
-         step_settle, step_settle, step_settle, step_after_predict_shot, step_adjust_last_operation,
+         step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
+         step_adjust_panel_shot, step_adjust_last_operation,
          step_undo, step_after_undo, step_after_redo]
 
 
