@@ -50,6 +50,16 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
             copy_options(s, op)
 
 
+def _owner(ob):
+    """The mesh a landmark Empty or a fitted copy belongs to (a click on one in the viewport
+    should still show its scan's landmarks), else ob itself."""
+    if ob.type == 'EMPTY' and ob.parent is not None and ob.parent.type == 'MESH':
+        return ob.parent
+    if ob.get("footlandmarks_template") is not None:
+        return bpy.data.objects.get(str(ob.get("footlandmarks_target")), ob)
+    return ob
+
+
 class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
     bl_label = "Landmarks of Active Object"
     bl_idname = "FOOTLM_PT_landmarks"
@@ -61,6 +71,9 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
         if ob is None:
             layout.label(text="No active object")
             return
+        active, ob = ob, _owner(ob)
+        if ob is not active:
+            layout.label(text=ob.name, icon='OUTLINER_OB_MESH')
         empties = convert.landmark_empties(ob)
         if not empties:
             layout.label(text=f"'{ob.name}' has no landmark Empties", icon='INFO')
@@ -74,7 +87,7 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
                 row.label(text="Spread")
         for e in empties:
             row = col.row()
-            row.label(text=convert.landmark_name(e), icon='EMPTY_DATA')
+            row.label(text=convert.landmark_name(e), icon='LAYER_ACTIVE' if e == active else 'EMPTY_DATA')
             d = e.get("distance_to_scan")
             if d is not None:
                 # unseen: the scan has no surface there, so the landmark is extrapolated
@@ -100,9 +113,11 @@ class FOOTLM_PT_measurements(_FootPanel, bpy.types.Panel):
         if ob is None:
             layout.label(text="No active object")
             return
+        if ob.get("footlandmarks_target") is None:
+            ob = _owner(ob)             # a landmark Empty: its scan's latest prediction
         fit = ob if ob.get("footlandmarks_target") else (fit_objects_for(ob) or [None])[-1]
         if fit is None:
-            layout.label(text="Predict landmarks on this scan first", icon='INFO')
+            layout.label(text=f"No prediction on '{ob.name}' yet", icon='INFO')
             return
         side = {"same": "same side as template", "mirrored": "opposite side (mirrored)"}
         layout.label(text=f"{fit.get('footlandmarks_target')}: "

@@ -243,6 +243,20 @@ def test_panels_draw_without_errors(scene_with_find):
             assert panel.layout.calls
     texts = [c[2].get("text", "") for c in panel.layout.calls if c[0] == "label"]
     assert any("foot length" in t for t in texts)
+    # a click on a predicted landmark in the viewport: the sub-panels still show its scan's
+    # landmarks (that one marked) and measurements
+    empty = next(e for e in scan.children if e.get("landmark_id") == "heel")
+    bpy.context.view_layer.objects.active = empty
+    drawn = {}
+    for cls in (bpy.types.FOOTLM_PT_landmarks, bpy.types.FOOTLM_PT_measurements):
+        panel = type("P", (), {"layout": _Recorder()})()
+        cls.draw(panel, bpy.context)
+        drawn[cls.__name__] = [c for c in panel.layout.calls if c[0] == "label"]
+    labels = drawn["FOOTLM_PT_landmarks"]
+    assert labels[0][2]["text"] == scan.name
+    names = [c[2]["text"] for c in labels if c[2].get("icon") in ('EMPTY_DATA', 'LAYER_ACTIVE')]
+    assert len(names) == 12 and [c[2]["text"] for c in labels if c[2].get("icon") == 'LAYER_ACTIVE'] == ["heel"]
+    assert any("foot length" == c[2].get("text") for c in drawn["FOOTLM_PT_measurements"])
 
 
 def test_panel_pickers_offer_meshes_only(scene_with_find, addon):

@@ -106,3 +106,9 @@ def test_adjust_last_operation_reruns_predict_in_place(session):
     assert report["collections_after_adjust"] == report["collections_after_predict"]
     (before,), (after,) = report["fit_iterations_at_predict"], report["fit_iterations_after_adjust"]
     assert after < before          # 3 iterations per soft stage instead of 5: the new value ran
+
+
+def test_selecting_a_landmark_redraws_its_scans_landmarks(session):
+    _, report, _, _ = session
+    before, after = report["draws_before_select"], report["draws_after_select"]
+    assert after["FOOTLM_PT_landmarks"] > before["FOOTLM_PT_landmarks"]

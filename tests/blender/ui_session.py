@@ -175,6 +175,25 @@ def step_after_redo():
     report["collections_after_redo"] = sorted(c.name for c in bpy.data.collections)
 
 
+def step_select_landmark():
+    """A click on a predicted landmark: the sub-panels keep showing its scan's."""
+    scan = bpy.data.objects[report["scan"]]
+    heel = next(e for e in scan.children if e.get("landmark_id") == "heel")
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    heel.select_set(True)
+    bpy.context.view_layer.objects.active = heel
+    report["draws_before_select"] = dict(report["draws"])
+    return 1.0
+
+
+def step_landmark_shot():
+    report["draws_after_select"] = dict(report["draws"])
+    shot("4_landmark_selected.png")
+    scan = bpy.data.objects[report["scan"]]
+    bpy.context.view_layer.objects.active = scan      # back, for the steps after
+
+
 def step_open_adjust_panel():
     """Click the collapsed Adjust Last Operation panel (bottom left of the 3D view) open."""
     win, area, _ = view3d()
@@ -210,7 +229,8 @@ def step_adjust_last_operation():
 
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
-         step_adjust_panel_shot, step_adjust_last_operation,
+         step_adjust_panel_shot, step_adjust_last_operation, step_select_landmark,
+         step_landmark_shot,
          step_undo, step_after_undo, step_after_redo]
 
 
