@@ -84,7 +84,7 @@ def _template_arrays(template, depsgraph):
 
 def run_prediction(context, template, target, options, progress=None, extra_templates=(),
                    combine: str = "best", both_feet: bool = False, result=None,
-                   write_other_foot: bool = False) -> dict:
+                   write_other_foot: bool = False, replace: bool = False) -> dict:
     """Register template (and any extra templates) onto target and write the results.
 
     With extra templates every one is registered, the best fit is written, and
@@ -94,7 +94,8 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
     the other foot's Result as made["other_foot"] (core.predict_feet: one pass), written too
     with write_other_foot (in "Landmarks <scan> (other foot)", what was made as
     made["other_foot_made"]); result: write this Result (such an other foot's, on the same
-    scan) instead of registering.
+    scan) instead of registering. replace: the scan's earlier predictions are removed
+    (remove_predictions) once this one has succeeded, before it is written.
     """
     depsgraph = context.evaluated_depsgraph_get()
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
@@ -119,13 +120,42 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
             t = next(tp for tp in templates if tp.name == multi.chosen)
     except FootLandmarksError as e:
         raise UserError(str(e)) from None
+    removed = remove_predictions(target, context.scene) if replace else 0
     made = _write_result(target, t, X, FX, result, f"Landmarks {target.name}", spread, quality)
     made.update(result=result, spread=spread, fit_quality=quality, template=t.name,
-                other_foot=other_foot, other_foot_made=None)
+                other_foot=other_foot, other_foot_made=None, removed=removed)
     if other_foot is not None and write_other_foot:    # the same arrays, no second conversion
         made["other_foot_made"] = _write_result(target, t, X, FX, other_foot,
                                                 f"Landmarks {target.name} (other foot)", None, None)
     return made
+
+
+def _is_ours(ob, target) -> bool:
+    """Objects a prediction on target made: its landmark Empties (they carry distance_to_scan;
+    a user's own annotations on the scan do not), fitted copies, left-out points."""
+    if ob.type == 'EMPTY':
+        return ob.parent == target and "distance_to_scan" in ob.keys()
+    return ob.get("footlandmarks_template") is not None or ob.get("footlandmarks_left_out_points") is not None
+
+
+def remove_predictions(target, scene) -> int:
+    """Delete the earlier predictions on target: the collections made for it and what the
+    predictions put there. Anything else found in such a collection is kept (moved to
+    scene's own collection if it is in no other). Returns the number of collections removed."""
+    cols = [c for c in bpy.data.collections if c.get("footlandmarks_target") == target.name]
+    for col in cols:
+        for ob in list(col.objects):
+            if _is_ours(ob, target):
+                data = ob.data
+                bpy.data.objects.remove(ob)
+                if isinstance(data, bpy.types.Mesh) and data.users == 0:
+                    bpy.data.meshes.remove(data)
+            else:
+                if len(ob.users_collection) == 1:
+                    scene.collection.objects.link(ob)
+                col.objects.unlink(ob)
+        bpy.data.collections.remove(col)
+    return len(cols)
 
 
 def _write_result(target, t, X, FX, result, collection_name, spread, quality) -> dict:
@@ -213,6 +243,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         for name in ("n_nodes", "k", "alpha", "iterations"):
             sub.prop(self, name)
         layout.prop(self, "snap")
+        layout.prop(self, "replace")
 
     def invoke(self, context, event):
         settings = getattr(context.scene, "footlandmarks", None)
@@ -235,7 +266,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             made = run_prediction(context, template, target, to_options(self),
                                   progress=lambda f, stage: wm.progress_update(int(100 * f)),
                                   extra_templates=extra, combine=self.combine.lower(),
-                                  both_feet=self.both_feet, write_other_foot=True)
+                                  both_feet=self.both_feet, write_other_foot=True,
+                                  replace=self.replace)
             other = made["other_foot"]
         except UserError as e:
             self.report({'ERROR'}, str(e))

@@ -40,6 +40,7 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         sub.prop(s, "alpha")                        # beside Iterations it showed "Alp..."
         sub.prop(s, "iterations")
         box.prop(s, "snap")
+        box.prop(s, "replace")
         row = layout.row()
         row.scale_y = 1.4
         row.enabled = s.template is not None and s.target is not None

@@ -45,6 +45,10 @@ class RegistrationOptions:
     both_feet: BoolProperty(name="Both Feet", default=False,
                             description="When the scan holds two feet: landmarks on both, each "
                                         "foot's in a collection of its own (one pass; one template)")
+    replace: BoolProperty(name="Replace Previous", default=True,
+                          description="Predicting again on a scan first removes its earlier "
+                                      "predictions (their collections, landmark Empties and fitted "
+                                      "copies; nothing else); off: keep them side by side")
     side: EnumProperty(name="Side", default='AUTO', items=[
         ('AUTO', "Detect", "Detect whether the scan is the template's side or the mirror image"),
         ('SAME', "Same as Template", "The scan is the same foot (left/right) as the template"),
@@ -58,7 +62,7 @@ class RegistrationOptions:
 
 
 OPTION_PROPS = ("preset", "customize", "n_nodes", "k", "alpha", "iterations", "snap", "side", "combine",
-                "other_foot", "both_feet")           # both_feet: the operator's, not an Options field
+                "other_foot", "both_feet", "replace")  # the last two: the operator's, not Options fields
 
 
 def to_options(p) -> Options:

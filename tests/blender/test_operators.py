@@ -74,14 +74,34 @@ def test_what_was_left_out_is_shown_as_its_own_object(find_template, standard_di
     assert bpy.data.objects.get("clean_left_out") is None
 
 
-def test_predict_twice_gives_two_results(scene_with_find):
+def test_predict_again_replaces_the_previous_prediction_and_nothing_else(scene_with_find):
     tmpl, scan, _ = scene_with_find
+    from footlandmarks import convert
+    # the user's own annotation on the scan, and an object of theirs moved into our collection
+    mine = convert.add_landmark_empties(scan, {"my_mark": np.zeros(3)}, bpy.context.scene.collection)[0]
     bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
-    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
-    cols = [c for c in bpy.data.collections if c.name.startswith("Landmarks scan_007")]
-    assert len(cols) == 2
-    assert len([e for e in scan.children if e.type == 'EMPTY']) == 24
+    note = make_object("my_note", np.eye(3))
+    bpy.data.collections["Landmarks scan_007"].objects.link(note)
+    bpy.context.scene.collection.objects.unlink(note)
+    meshes = len(bpy.data.meshes)
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)      # again
+    cols = [c.name for c in bpy.data.collections if c.name.startswith("Landmarks scan_007")]
+    assert cols == ["Landmarks scan_007"]                            # one, the new one
+    ours = [e for e in scan.children if "distance_to_scan" in e.keys()]
+    assert len(ours) == 12 and mine.name in bpy.data.objects and mine.parent == scan
+    assert note.name in bpy.context.scene.collection.objects          # kept, moved out
+    assert len(bpy.data.meshes) == meshes                             # the old fit's mesh went
+    assert len([o for o in bpy.data.objects if o.get("footlandmarks_template")]) == 1
+    # off: side by side
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, replace=False, **FAST)
+    assert len([c for c in bpy.data.collections if c.name.startswith("Landmarks scan_007")]) == 2
+    assert len([e for e in scan.children if "distance_to_scan" in e.keys()]) == 24
     assert len(tmpl.children) == 12
+    # a run that fails removes nothing
+    bare = make_object("bare_template", *convert.world_mesh(tmpl))
+    with pytest.raises(RuntimeError, match="landmark"):
+        bpy.ops.footlandmarks.predict(template=bare.name, target=scan.name, **FAST)
+    assert len([e for e in scan.children if "distance_to_scan" in e.keys()]) == 24
 
 
 def test_predict_from_selection_and_with_object_transforms(find_template, standard_dir):
@@ -296,7 +316,7 @@ def test_predict_with_a_template_collection(scene_with_find):
     # two templates' own predictions
     best = {e["landmark_id"]: np.array(e.matrix_world.translation) for e in new}
     assert bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, templates="Templates",
-                                         combine='MEDIAN', **FAST) == {'FINISHED'}
+                                         combine='MEDIAN', replace=False, **FAST) == {'FINISHED'}
     med = {e["landmark_id"]: np.array(e.matrix_world.translation) for e in scan.children
            if "spread" in e.keys() and e not in new}
     assert set(med) == set(best)

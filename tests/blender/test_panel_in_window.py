@@ -112,3 +112,10 @@ def test_selecting_a_landmark_redraws_its_scans_landmarks(session):
     _, report, _, _ = session
     before, after = report["draws_before_select"], report["draws_after_select"]
     assert after["FOOTLM_PT_landmarks"] > before["FOOTLM_PT_landmarks"]
+
+
+def test_predict_pressed_again_replaces_the_first_prediction(session):
+    _, report, _, _ = session
+    assert report["predict_again"] == ["FINISHED"]
+    assert report["collections_after_predict_again"] == report["collections_after_predict"]
+    assert report["scan_children_after_predict_again"] == 12

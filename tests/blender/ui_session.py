@@ -175,6 +175,15 @@ def step_after_redo():
     report["collections_after_redo"] = sorted(c.name for c in bpy.data.collections)
 
 
+def step_predict_again():
+    """Predict pressed a second time: the new prediction replaces the first (Replace Previous)."""
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        report["predict_again"] = sorted(bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True))
+    report["collections_after_predict_again"] = sorted(c.name for c in bpy.data.collections)
+    report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
+
+
 def step_select_landmark():
     """A click on a predicted landmark: the sub-panels keep showing its scan's."""
     scan = bpy.data.objects[report["scan"]]
@@ -231,7 +240,7 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
          step_adjust_panel_shot, step_adjust_last_operation, step_select_landmark,
          step_landmark_shot,
-         step_undo, step_after_undo, step_after_redo]
+         step_undo, step_after_undo, step_after_redo, step_predict_again]
 
 
 def run_next():
