@@ -119,3 +119,16 @@ def test_predict_pressed_again_replaces_the_first_prediction(session):
     assert report["predict_again"] == ["FINISHED"]
     assert report["collections_after_predict_again"] == report["collections_after_predict"]
     assert report["scan_children_after_predict_again"] == 12
+
+
+def test_export_through_the_file_browser_writes_the_landmarks(session):
+    """The panel's Export opens Blender's file browser (JSON and CSV shown); a name typed
+    there and Export pressed writes the scan's landmarks by id, in world coordinates."""
+    _, report, _, _ = session
+    assert report["export_invoke"] == ["RUNNING_MODAL"] and report["file_browser_opened"]
+    assert report["file_browser_filter"] == "*.json;*.csv"
+    assert report["export_execute"] == ["FINISHED"] and report["windows_after_export"] == 1
+    got = report["exported"]["landmarks"]
+    assert sorted(got) == sorted(NAMES)
+    # the same settings as the first Predict, so the same landmarks
+    assert max(np.linalg.norm(np.subtract(got[n], report["scan_empties"][n])) for n in NAMES) < 1e-6

@@ -6,7 +6,8 @@ test_panel_in_window.py under a virtual X display; not a pytest module):
 It uses the installed extension (the caller installed the zip into this Blender's
 user folder) the way a user does: File > Import of a template and a scan, the
 panel's Import of the landmarks, the sidebar's Foot tab, Predict Landmarks invoked
-from the sidebar, then Undo and Redo. Headless runs cannot see any of this: no
+from the sidebar, Adjust Last Operation clicked open and used, a landmark selected,
+Ctrl+Z and Ctrl+Shift+Z, Predict again, Export through the file browser. Headless runs cannot see any of this: no
 panel is drawn there, no undo step is pushed, and a wrong property name in draw()
 only prints an error in the sidebar. Writes OUT_DIR/report.json (what was drawn,
 made, undone) and, where xwd and pnmtopng exist, screenshots; exits 0 when every
@@ -101,6 +102,39 @@ def step_import():
     report["template_empties"] = sum("landmark_id" in e.keys() for e in tmpl.children)
     report["template_empty_names"] = [e.name for e in tmpl.children]
     report["scan_vertices_before"] = len(scan.data.vertices)
+
+
+def step_export_with_the_file_browser():
+    """The panel's Export: a file browser opens (a second window); the user types a name
+    and presses Export."""
+    scan = bpy.data.objects[report["scan"]]
+    bpy.context.view_layer.objects.active = scan
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        report["export_invoke"] = sorted(bpy.ops.footlandmarks.export_landmarks('INVOKE_DEFAULT'))
+    return 1.0
+
+
+def step_export_confirm():
+    wm = bpy.context.window_manager
+    browser = [(w, a) for w in wm.windows for a in w.screen.areas if a.type == 'FILE_BROWSER']
+    report["file_browser_opened"] = bool(browser)
+    if browser:
+        w, a = browser[0]
+        params = a.spaces.active.params
+        report["file_browser_filter"] = params.filter_glob
+        params.directory = OUT.encode()
+        params.filename = "exported_landmarks.json"
+        r = next(r for r in a.regions if r.type == 'WINDOW')
+        with bpy.context.temp_override(window=w, area=a, region=r):
+            report["export_execute"] = sorted(bpy.ops.file.execute())
+    return 1.0
+
+
+def step_after_export():
+    path = os.path.join(OUT, "exported_landmarks.json")
+    report["exported"] = json.load(open(path)) if os.path.exists(path) else None
+    report["windows_after_export"] = len(bpy.context.window_manager.windows)
 
 
 def step_open_foot_tab():
@@ -240,7 +274,8 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
          step_adjust_panel_shot, step_adjust_last_operation, step_select_landmark,
          step_landmark_shot,
-         step_undo, step_after_undo, step_after_redo, step_predict_again]
+         step_undo, step_after_undo, step_after_redo, step_predict_again,
+         step_export_with_the_file_browser, step_export_confirm, step_after_export]
 
 
 def run_next():
