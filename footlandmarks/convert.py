@@ -143,10 +143,19 @@ def new_collection(base_name: str, parent_collection=None):
     return col
 
 
+# a scene's Length unit that is kept as chosen; any other (metres, the default) reads better
+# adaptive (cm for a foot, mm or um for a distance to the scan)
+_FIXED_UNITS = {'MILLIMETERS': (1e-3, "mm"), 'CENTIMETERS': (1e-2, "cm"), 'INCHES': (0.0254, "\"")}
+
+
 def length_text(scene, value: float, precision: int = 3) -> str:
-    """A length in the scene's units as Blender shows them ("26.7 cm", "0.11 mm", '10.5"'):
-    the raw number of metres (0.0001071) is unreadable in a narrow sidebar."""
+    """A length in the scene's units ("26.7 cm", "0.11 mm", '10.5"'; precision: significant
+    digits): the raw number of metres (0.0001071) is unreadable in a narrow sidebar."""
     us = scene.unit_settings
     if us.system == 'NONE':
         return f"{value:.{precision}g}"
-    return bpy.utils.units.to_string(us.system, 'LENGTH', value * us.scale_length, precision=precision)
+    metres = value * us.scale_length
+    if us.length_unit in _FIXED_UNITS:
+        factor, symbol = _FIXED_UNITS[us.length_unit]
+        return f"{metres / factor:.{precision}g}{'' if symbol == chr(34) else ' '}{symbol}"
+    return bpy.utils.units.to_string(us.system, 'LENGTH', metres, precision=precision)

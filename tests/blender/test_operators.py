@@ -367,7 +367,10 @@ def test_lengths_are_shown_in_the_scenes_units():
     assert length_text(scene, 0.000107, 2) == "0.11 mm"
     us.scale_length = 0.001                       # a scene modelled in millimetres
     assert length_text(scene, 267.1, 4) == "26.71 cm"
-    us.scale_length = 1.0
+    us.length_unit = 'MILLIMETERS'                # and shown in them, as the user chose
+    assert length_text(scene, 267.1, 4) == "267.1 mm"
+    us.scale_length, us.length_unit = 1.0, 'METERS'
+    assert length_text(scene, 0.2671, 4) == "26.71 cm"
     us.system = 'IMPERIAL'
     assert length_text(scene, 0.254, 3) == "10\""
     us.system = 'NONE'
