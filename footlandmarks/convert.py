@@ -157,5 +157,6 @@ def length_text(scene, value: float, precision: int = 3) -> str:
     metres = value * us.scale_length
     if us.length_unit in _FIXED_UNITS:
         factor, symbol = _FIXED_UNITS[us.length_unit]
-        return f"{metres / factor:.{precision}g}{'' if symbol == chr(34) else ' '}{symbol}"
+        space = "" if symbol == '"' else " "          # 10" as Blender writes inches
+        return f"{metres / factor:.{precision}g}{space}{symbol}"
     return bpy.utils.units.to_string(us.system, 'LENGTH', metres, precision=precision)
