@@ -86,7 +86,17 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
             row.label(text="To Scan")
             if any(e.get("spread") is not None for e in empties):
                 row.label(text="Spread")
-        for e in empties:
+        def group(e):
+            return e.users_collection[0].name if e.users_collection else ""
+
+        # several predictions kept side by side (Replace Previous off): one heading each,
+        # so the same names do not run together
+        several = len({group(e) for e in empties}) > 1
+        heading = None
+        for e in sorted(empties, key=lambda e: (group(e), e.name)) if several else empties:
+            if several and group(e) != heading:
+                heading = group(e)
+                col.label(text=heading, icon='OUTLINER_COLLECTION')
             row = col.row()
             row.label(text=convert.landmark_name(e), icon='LAYER_ACTIVE' if e == active else 'EMPTY_DATA')
             d = e.get("distance_to_scan")

@@ -96,6 +96,13 @@ def test_predict_again_replaces_the_previous_prediction_and_nothing_else(scene_w
     bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, replace=False, **FAST)
     assert len([c for c in bpy.data.collections if c.name.startswith("Landmarks scan_007")]) == 2
     assert len([e for e in scan.children if "distance_to_scan" in e.keys()]) == 24
+    # the sub-panel heads each kept prediction with its collection
+    bpy.context.view_layer.objects.active = scan
+    panel = type("P", (), {"layout": _Recorder()})()
+    bpy.types.FOOTLM_PT_landmarks.draw(panel, bpy.context)
+    heads = [c[2]["text"] for c in panel.layout.calls
+             if c[0] == "label" and c[2].get("icon") == 'OUTLINER_COLLECTION']
+    assert heads == ["Landmarks scan_007", "Landmarks scan_007.001", "Scene Collection"]  # 12, 12, mine
     assert len(tmpl.children) == 12
     # a run that fails removes nothing
     bare = make_object("bare_template", *convert.world_mesh(tmpl))
