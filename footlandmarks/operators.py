@@ -18,7 +18,7 @@ from .core.geometry import faces_within
 from .core.templates import Template, predict_with_templates
 from .core.landmarks import read_landmarks as read_landmark_file
 from .core.landmarks import write_landmarks_csv, write_landmarks_json
-from .props import RegistrationOptions, copy_options, to_options
+from .props import RegistrationOptions, copy_options, draw_options, to_options
 
 
 MEASURE_PREFIX = "measure_"
@@ -232,18 +232,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         col.prop_search(self, "templates", bpy.data, "collections", text="Extra")
         if self.templates:
             col.prop(self, "combine")
-        layout.prop(self, "preset")
-        layout.prop(self, "side")
-        row = layout.row(align=True)
-        row.prop(self, "other_foot", toggle=True)
-        row.prop(self, "both_feet", toggle=True)
-        layout.prop(self, "customize")
-        sub = layout.column(align=True)
-        sub.enabled = self.customize
-        for name in ("n_nodes", "k", "alpha", "iterations"):
-            sub.prop(self, name)
-        layout.prop(self, "snap")
-        layout.prop(self, "replace")
+        draw_options(layout, self)
 
     def invoke(self, context, event):
         settings = getattr(context.scene, "footlandmarks", None)

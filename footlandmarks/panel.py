@@ -3,7 +3,7 @@
 import bpy
 
 from . import convert
-from .props import copy_options
+from .props import copy_options, draw_options
 
 
 class _FootPanel:
@@ -25,22 +25,7 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         col.prop(s, "templates", text="Extra")      # "More Templates" does not fit the sidebar
         if s.templates is not None:
             col.prop(s, "combine")
-        box = layout.box()
-        box.prop(s, "preset")
-        box.prop(s, "side")
-        row = box.row(align=True)                   # one row with Side squeezed it to "De..."
-        row.prop(s, "other_foot", toggle=True)
-        row.prop(s, "both_feet", toggle=True)
-        box.prop(s, "customize")
-        sub = box.column(align=True)
-        sub.enabled = s.customize
-        row = sub.row(align=True)
-        row.prop(s, "n_nodes")
-        row.prop(s, "k")
-        sub.prop(s, "alpha")                        # beside Iterations it showed "Alp..."
-        sub.prop(s, "iterations")
-        box.prop(s, "snap")
-        box.prop(s, "replace")
+        draw_options(layout.box(), s)
         row = layout.row()
         row.scale_y = 1.4
         row.enabled = s.template is not None and s.target is not None

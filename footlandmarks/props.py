@@ -75,6 +75,23 @@ def to_options(p) -> Options:
     return opts.replace(**changes)
 
 
+def draw_options(layout, p) -> None:
+    """The options of any RegistrationOptions holder: the panel's box (scene settings) and
+    the operator's Adjust Last Operation panel draw the same layout."""
+    layout.prop(p, "preset")
+    layout.prop(p, "side")
+    row = layout.row(align=True)                  # one row with Side squeezed it to "De..."
+    row.prop(p, "other_foot", toggle=True)
+    row.prop(p, "both_feet", toggle=True)
+    layout.prop(p, "customize")
+    sub = layout.column(align=True)
+    sub.enabled = p.customize                     # the method's own values are used otherwise
+    for name in ("n_nodes", "k", "alpha", "iterations"):   # two a row cut "Alpha" to "Alp..."
+        sub.prop(p, name)
+    layout.prop(p, "snap")
+    layout.prop(p, "replace")
+
+
 def copy_options(src, dst) -> None:
     for name in OPTION_PROPS:
         setattr(dst, name, getattr(src, name))
