@@ -9,6 +9,7 @@ import atexit
 import csv
 import os
 import shutil
+import subprocess
 import tempfile
 
 import numpy as np
@@ -76,6 +77,21 @@ def linux_zip(tmp_path_factory):
     zips = build.build(["linux-x64"], str(tmp_path_factory.mktemp("dist")), os.path.join(REPO, "wheels"),
                        str(tmp_path_factory.mktemp("staging")))
     return zips[0]
+
+
+def clean_user_env(user_dir) -> dict:
+    """The environment of a Blender started as a new user would be: its own empty user folder,
+    no user site-packages, no PYTHONPATH pointing at this checkout."""
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user_dir), PYTHONNOUSERSITE="1")
+    env.pop("PYTHONPATH", None)
+    return env
+
+
+def readme_install(zip_path, env):
+    """The README's headless install line, run with this Blender binary: the finished process."""
+    return subprocess.run([blender_binary(), "--command", "extension", "install-file", "-r",
+                           "user_default", "-e", zip_path], capture_output=True, text=True, env=env,
+                          timeout=300)
 
 
 def blender_binary() -> str:

@@ -16,7 +16,7 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, REPO)
 import build  # noqa: E402
-from tests.blender.conftest import blender_binary  # noqa: E402
+from tests.blender.conftest import blender_binary, clean_user_env, readme_install  # noqa: E402
 
 INSTALL_AND_RUN = r'''
 import importlib.abc, importlib.machinery, json, os, sys
@@ -67,8 +67,7 @@ def test_zip_installs_into_clean_blender_and_runs(linux_zip, standard_dir):
     assert not any("__pycache__" in n for n in names)
     user = tempfile.mkdtemp(prefix="footlm-clean-user-")
     atexit.register(shutil.rmtree, user, True)
-    env = dict(os.environ, BLENDER_USER_RESOURCES=user, PYTHONNOUSERSITE="1")
-    env.pop("PYTHONPATH", None)
+    env = clean_user_env(user)
     src = os.path.join(standard_dir, "source")
     # a fresh Blender process: this one's Python (bpy module) or, inside a real Blender, the binary
     fresh = ([blender_binary(), "-b", "--factory-startup", "--python-exit-code", "1",
@@ -109,8 +108,7 @@ def test_readme_install_line_then_batch_uses_the_installed_extension(linux_zip, 
     blender_cli.py runs here from a folder of its own, without this checkout beside it: before
     the install it must say so (exit 2), after it a result proves the installed extension (and
     its scipy wheel) did the work."""
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"), PYTHONNOUSERSITE="1")
-    env.pop("PYTHONPATH", None)
+    env = clean_user_env(tmp_path / "user")
     alone = tmp_path / "cli"
     alone.mkdir()
     shutil.copy(os.path.join(REPO, "scripts", "blender_cli.py"), alone)
@@ -119,9 +117,7 @@ def test_readme_install_line_then_batch_uses_the_installed_extension(linux_zip, 
     p = subprocess.run([*cli, "demo"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert p.returncode == 2 and "footlandmarks cannot be imported in this Blender" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
-    p = subprocess.run([blender_binary(), "--command", "extension", "install-file", "-r",
-                        "user_default", "-e", linux_zip], capture_output=True, text=True, env=env,
-                       timeout=300)
+    p = readme_install(linux_zip, env)
     assert p.returncode == 0 and 'Installed "footlandmarks"' in p.stdout, p.stdout + p.stderr
     scans = tmp_path / "scans"
     scans.mkdir()

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.blender.conftest import NAMES, REPO, blender_binary
+from tests.blender.conftest import NAMES, REPO, blender_binary, clean_user_env, readme_install
 
 pytestmark = [
     pytest.mark.skipif(not sys.platform.startswith("linux"), reason="installs the linux-x64 zip"),
@@ -32,11 +32,8 @@ UI_ERRORS = ("Traceback", "property not found", "Error: Python", "rna_uiItem", "
 @pytest.fixture(scope="module")
 def session(linux_zip, standard_dir, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ui")
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp / "user"), PYTHONNOUSERSITE="1")
-    env.pop("PYTHONPATH", None)
-    p = subprocess.run([blender_binary(), "--command", "extension", "install-file", "-r",
-                        "user_default", "-e", linux_zip], capture_output=True, text=True, env=env,
-                       timeout=300)
+    env = clean_user_env(tmp / "user")
+    p = readme_install(linux_zip, env)
     assert p.returncode == 0, p.stdout + p.stderr
     out = os.environ.get("FOOTLM_UI_SHOTS") or str(tmp / "out")
     src = os.path.join(standard_dir, "source")

@@ -72,6 +72,38 @@ def redraw():
         bpy.ops.wm.redraw_timer(type='DRAW_WIN_SWAP', iterations=1)
 
 
+def collection_names():
+    return sorted(c.name for c in bpy.data.collections)
+
+
+def fit_iterations():
+    """footlandmarks_iterations of every fitted copy in the file."""
+    return [o.get("footlandmarks_iterations") for o in bpy.data.objects if o.get("footlandmarks_target")]
+
+
+def press_predict():
+    """What the panel's button does: the operator invoked from the sidebar region, with an
+    undo step (True: a button pushes one, a script's call does not by default)."""
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        return sorted(bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True))
+
+
+def press(type, x, y, **mods):
+    """A press and release as the user makes them, the mouse at window position (x, y)
+    (Blender runs with --enable-event-simulate, so only these events arrive)."""
+    win = view3d()[0]
+    win.event_simulate(type='MOUSEMOVE', value='NOTHING', x=x, y=y)
+    win.event_simulate(type=type, value='PRESS', x=x, y=y, **mods)     # a click needs its
+    win.event_simulate(type=type, value='RELEASE', x=x, y=y, **mods)   # position on each event
+
+
+def key(type, **mods):
+    """A key pressed with the mouse over the 3D view."""
+    r = main_region(view3d()[1])
+    press(type, r.x + r.width // 2, r.y + r.height // 2, **mods)
+
+
 def shot(name):
     """The X screen as a PNG (Blender's own screenshot reads a front buffer that the
     software GL under Xvfb leaves black)."""
@@ -102,6 +134,116 @@ def step_import():
     report["template_empties"] = sum("landmark_id" in e.keys() for e in tmpl.children)
     report["template_empty_names"] = [e.name for e in tmpl.children]
     report["scan_vertices_before"] = len(scan.data.vertices)
+
+
+def step_open_foot_tab():
+    _, _, region = view3d()
+    region.active_panel_category = "Foot"             # the sidebar's Foot tab
+    report["category"] = region.active_panel_category
+
+
+def step_pick_objects():
+    s = bpy.context.scene.footlandmarks                # what the two pickers set
+    s.template, s.target = bpy.data.objects[report["template"]], bpy.data.objects[report["scan"]]
+    bpy.context.view_layer.objects.active = s.target
+    report["draws_before_predict"] = dict(report["draws"])
+    return 1.5          # seconds: the sidebar's panels slide into place before the screenshot
+
+
+def step_before_predict_shot():
+    shot("1_panel.png")
+
+
+def step_predict():
+    report["predict"] = press_predict()
+    scan = bpy.data.objects[report["scan"]]
+    report["scan_empties"] = {e["landmark_id"]: list(e.matrix_world.translation)
+                              for e in scan.children if "landmark_id" in e.keys()}
+    report["collections_after_predict"] = collection_names()
+    report["draws_at_predict"] = dict(report["draws"])
+    report["fit_iterations_at_predict"] = fit_iterations()
+    return 1.5
+
+
+def step_settle():
+    """Let the sidebar's panels slide to their new sizes (an animation the window's own timer
+    events drive, so it needs redraws spread over time) before a screenshot."""
+    view3d()[1].tag_redraw()
+    return 0.4
+
+
+def step_after_predict_shot():
+    report["draws_after_predict"] = dict(report["draws"])
+    shot("2_after_predict.png")
+
+
+def step_undo():
+    key('Z', ctrl=True)                          # Ctrl+Z
+
+
+def step_after_undo():
+    report["collections_after_undo"] = collection_names()
+    report["objects_after_undo"] = sorted(o.name for o in bpy.data.objects)
+    report["scan_vertices_after_undo"] = len(bpy.data.objects[report["scan"]].data.vertices)
+    key('Z', ctrl=True, shift=True)              # Ctrl+Shift+Z: redo
+
+
+def step_after_redo():
+    report["collections_after_redo"] = collection_names()
+
+
+def step_predict_again():
+    """Predict pressed a second time: the new prediction replaces the first (Replace Previous)."""
+    report["predict_again"] = press_predict()
+    report["collections_after_predict_again"] = collection_names()
+    report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
+
+
+def step_select_landmark():
+    """A click on a predicted landmark: the sub-panels keep showing its scan's."""
+    scan = bpy.data.objects[report["scan"]]
+    heel = next(e for e in scan.children if e.get("landmark_id") == "heel")
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    heel.select_set(True)
+    bpy.context.view_layer.objects.active = heel
+    report["draws_before_select"] = dict(report["draws"])
+    return 1.0
+
+
+def step_landmark_shot():
+    report["draws_after_select"] = dict(report["draws"])
+    shot("4_landmark_selected.png")
+    scan = bpy.data.objects[report["scan"]]
+    bpy.context.view_layer.objects.active = scan      # back, for the steps after
+
+
+def step_open_adjust_panel():
+    """Click the collapsed Adjust Last Operation panel (bottom left of the 3D view) open."""
+    hud = next((r for r in view3d()[1].regions if r.type == 'HUD'), None)
+    report["hud"] = hud is not None and hud.width > 1
+    if report["hud"]:
+        press('LEFTMOUSE', hud.x + min(60, hud.width // 2), hud.y + hud.height // 2)
+    return 1.0
+
+
+def step_adjust_panel_shot():
+    report["draws_adjust_panel"] = report["draws"].get("FOOTLM_OT_predict", 0)
+    shot("3_adjust_last_operation.png")
+
+
+def step_adjust_last_operation():
+    """The Adjust Last Operation panel: change a setting of the last Predict (here: 3
+    iterations); Blender undoes it and runs it again with the new value."""
+    op = bpy.context.window_manager.operators[-1]
+    report["last_operator"] = op.bl_idname
+    op.properties.customize, op.properties.iterations = True, 3
+    win, area, _ = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=main_region(area)):
+        # True: as from the panel, the re-run pushes its undo step (a script's call would not)
+        report["undo_redo"] = sorted(bpy.ops.ed.undo_redo('EXEC_DEFAULT', True))
+    report["collections_after_adjust"] = collection_names()
+    report["fit_iterations_after_adjust"] = fit_iterations()
 
 
 def step_export_with_the_file_browser():
@@ -135,139 +277,6 @@ def step_after_export():
     path = os.path.join(OUT, "exported_landmarks.json")
     report["exported"] = json.load(open(path)) if os.path.exists(path) else None
     report["windows_after_export"] = len(bpy.context.window_manager.windows)
-
-
-def step_open_foot_tab():
-    _, _, region = view3d()
-    region.active_panel_category = "Foot"             # the sidebar's Foot tab
-    report["category"] = region.active_panel_category
-
-
-def step_pick_objects():
-    s = bpy.context.scene.footlandmarks                # what the two pickers set
-    s.template, s.target = bpy.data.objects[report["template"]], bpy.data.objects[report["scan"]]
-    bpy.context.view_layer.objects.active = s.target
-    report["draws_before_predict"] = dict(report["draws"])
-    return 1.5          # seconds: the sidebar's panels slide into place before the screenshot
-
-
-def step_before_predict_shot():
-    shot("1_panel.png")
-
-
-def step_predict():
-    win, area, region = view3d()
-    # what the panel's button does: the operator invoked from the sidebar region, with an
-    # undo step (True: a button pushes one, a script's call does not by default)
-    with bpy.context.temp_override(window=win, area=area, region=region):
-        result = bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True)
-    report["predict"] = sorted(result)
-    scan = bpy.data.objects[report["scan"]]
-    report["scan_empties"] = {e["landmark_id"]: list(e.matrix_world.translation)
-                              for e in scan.children if "landmark_id" in e.keys()}
-    report["collections_after_predict"] = sorted(c.name for c in bpy.data.collections)
-    report["draws_at_predict"] = dict(report["draws"])
-    report["fit_iterations_at_predict"] = [o.get("footlandmarks_iterations") for o in bpy.data.objects
-                                           if o.get("footlandmarks_target")]
-    return 1.5
-
-
-def step_settle():
-    """Let the sidebar's panels slide to their new sizes (an animation the window's own timer
-    events drive, so it needs redraws spread over time) before a screenshot."""
-    view3d()[1].tag_redraw()
-    return 0.4
-
-
-def step_after_predict_shot():
-    report["draws_after_predict"] = dict(report["draws"])
-    shot("2_after_predict.png")
-
-
-def key(type, **mods):
-    """A key press and release as the user makes them, with the mouse over the 3D view
-    (Blender runs with --enable-event-simulate, so only these events arrive)."""
-    win, area, _ = view3d()
-    r = main_region(area)
-    win.event_simulate(type='MOUSEMOVE', value='NOTHING', x=r.x + r.width // 2, y=r.y + r.height // 2)
-    win.event_simulate(type=type, value='PRESS', **mods)
-    win.event_simulate(type=type, value='RELEASE', **mods)
-
-
-def step_undo():
-    key('Z', ctrl=True)                          # Ctrl+Z
-
-
-def step_after_undo():
-    report["collections_after_undo"] = sorted(c.name for c in bpy.data.collections)
-    report["objects_after_undo"] = sorted(o.name for o in bpy.data.objects)
-    report["scan_vertices_after_undo"] = len(bpy.data.objects[report["scan"]].data.vertices)
-    key('Z', ctrl=True, shift=True)              # Ctrl+Shift+Z: redo
-
-
-def step_after_redo():
-    report["collections_after_redo"] = sorted(c.name for c in bpy.data.collections)
-
-
-def step_predict_again():
-    """Predict pressed a second time: the new prediction replaces the first (Replace Previous)."""
-    win, area, region = view3d()
-    with bpy.context.temp_override(window=win, area=area, region=region):
-        report["predict_again"] = sorted(bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True))
-    report["collections_after_predict_again"] = sorted(c.name for c in bpy.data.collections)
-    report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
-
-
-def step_select_landmark():
-    """A click on a predicted landmark: the sub-panels keep showing its scan's."""
-    scan = bpy.data.objects[report["scan"]]
-    heel = next(e for e in scan.children if e.get("landmark_id") == "heel")
-    for o in bpy.context.selected_objects:
-        o.select_set(False)
-    heel.select_set(True)
-    bpy.context.view_layer.objects.active = heel
-    report["draws_before_select"] = dict(report["draws"])
-    return 1.0
-
-
-def step_landmark_shot():
-    report["draws_after_select"] = dict(report["draws"])
-    shot("4_landmark_selected.png")
-    scan = bpy.data.objects[report["scan"]]
-    bpy.context.view_layer.objects.active = scan      # back, for the steps after
-
-
-def step_open_adjust_panel():
-    """Click the collapsed Adjust Last Operation panel (bottom left of the 3D view) open."""
-    win, area, _ = view3d()
-    hud = next((r for r in area.regions if r.type == 'HUD'), None)
-    report["hud"] = hud is not None and hud.width > 1
-    if report["hud"]:
-        x, y = hud.x + min(60, hud.width // 2), hud.y + hud.height // 2
-        win.event_simulate(type='MOUSEMOVE', value='NOTHING', x=x, y=y)
-        win.event_simulate(type='LEFTMOUSE', value='PRESS', x=x, y=y)
-        win.event_simulate(type='LEFTMOUSE', value='RELEASE', x=x, y=y)
-    return 1.0
-
-
-def step_adjust_panel_shot():
-    report["draws_adjust_panel"] = report["draws"].get("FOOTLM_OT_predict", 0)
-    shot("3_adjust_last_operation.png")
-
-
-def step_adjust_last_operation():
-    """The Adjust Last Operation panel: change a setting of the last Predict (here: 3
-    iterations); Blender undoes it and runs it again with the new value."""
-    op = bpy.context.window_manager.operators[-1]
-    report["last_operator"] = op.bl_idname
-    op.properties.customize, op.properties.iterations = True, 3
-    win, area, _ = view3d()
-    with bpy.context.temp_override(window=win, area=area, region=main_region(area)):
-        # True: as from the panel, the re-run pushes its undo step (a script's call would not)
-        report["undo_redo"] = sorted(bpy.ops.ed.undo_redo('EXEC_DEFAULT', True))
-    report["collections_after_adjust"] = sorted(c.name for c in bpy.data.collections)
-    report["fit_iterations_after_adjust"] = [o.get("footlandmarks_iterations") for o in bpy.data.objects
-                                             if o.get("footlandmarks_target")]
 
 
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
