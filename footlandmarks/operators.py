@@ -6,6 +6,7 @@ every result goes into a new collection.
 """
 
 import os
+import sys
 import time
 
 import bpy
@@ -13,6 +14,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import convert
+from .background import Job
 from .core import FootLandmarksError, predict_feet, predict_landmarks
 from .core.geometry import faces_within
 from .core.templates import Template, predict_with_templates
@@ -82,6 +84,69 @@ def _template_arrays(template, depsgraph):
     return Template(template.name, V, landmarks, F)
 
 
+class Inputs:
+    """What a prediction reads from the scene, as world-space arrays (taken on the main thread:
+    the registration may then run on another, which must never touch bpy)."""
+
+    def __init__(self, templates, X, FX):
+        self.templates, self.X, self.FX = templates, X, FX
+
+
+def gather_inputs(context, template, target, extra_templates=()) -> Inputs:
+    """The template(s) and the scan as arrays; UserError for an empty mesh or a template
+    without landmarks."""
+    depsgraph = context.evaluated_depsgraph_get()
+    templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
+    X, FX = convert.world_mesh(target, depsgraph)
+    if len(X) == 0:
+        raise UserError(f"the mesh '{target.name}' is empty: it has no vertices")
+    return Inputs(templates, X, FX)
+
+
+def compute_prediction(inputs: Inputs, options, progress=None, combine: str = "best",
+                       both_feet: bool = False) -> dict:
+    """The registration alone (core only, no bpy: safe on a worker thread). Returns
+    {"result", "template", "spread", "fit_quality", "other_foot"}; UserError for what the
+    core refuses. An exception raised by progress (a cancel) goes through unchanged."""
+    templates, X, FX = inputs.templates, inputs.X, inputs.FX
+    spread, quality, other_foot = None, None, None
+    try:
+        if len(templates) == 1:
+            t = templates[0]
+            kw = dict(template_faces=t.faces, target_faces=FX, options=options, progress=progress)
+            if both_feet:
+                feet = predict_feet(t.vertices, t.landmarks, X, **kw)
+                result, other_foot = feet[0], (feet[1] if len(feet) > 1 else None)
+            else:
+                result = predict_landmarks(t.vertices, t.landmarks, X, **kw)
+        else:
+            multi = predict_with_templates(templates, X, target_faces=FX, options=options,
+                                           progress=progress)
+            result, spread, quality = multi.combined(combine, X, FX), multi.spread, multi.fit_quality
+            t = next(tp for tp in templates if tp.name == multi.chosen)
+    except FootLandmarksError as e:
+        raise UserError(str(e)) from None
+    return {"result": result, "template": t, "spread": spread, "fit_quality": quality,
+            "other_foot": other_foot}
+
+
+def write_prediction(context, target, inputs: Inputs, outcome: dict, write_other_foot: bool = False,
+                     replace: bool = False) -> dict:
+    """Write compute_prediction's outcome on the scan `target` (main thread). Returns what was
+    made; see run_prediction."""
+    t, result, other_foot = outcome["template"], outcome["result"], outcome["other_foot"]
+    X, FX = inputs.X, inputs.FX
+    removed = remove_predictions(target, context.scene) if replace else 0
+    made = _write_result(target, t, X, FX, result, f"Landmarks {target.name}", outcome["spread"],
+                         outcome["fit_quality"])
+    made.update(result=result, spread=outcome["spread"], fit_quality=outcome["fit_quality"],
+                template=t.name, other_foot=other_foot, other_foot_made=None, removed=removed)
+    if other_foot is not None and write_other_foot:    # the same arrays, no second conversion
+        made["other_foot_made"] = _write_result(target, t, X, FX, other_foot,
+                                                f"Landmarks {target.name} (other foot)", None, None)
+    return made
+
+
 def run_prediction(context, template, target, options, progress=None, extra_templates=(),
                    combine: str = "best", both_feet: bool = False, result=None,
                    write_other_foot: bool = False, replace: bool = False) -> dict:
@@ -97,37 +162,13 @@ def run_prediction(context, template, target, options, progress=None, extra_temp
     scan) instead of registering. replace: the scan's earlier predictions are removed
     (remove_predictions) once this one has succeeded, before it is written.
     """
-    depsgraph = context.evaluated_depsgraph_get()
-    templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
-    X, FX = convert.world_mesh(target, depsgraph)
-    if len(X) == 0:
-        raise UserError(f"the mesh '{target.name}' is empty: it has no vertices")
-    spread, quality, other_foot = None, None, None
-    try:
-        if result is not None:
-            t = templates[0]
-        elif len(templates) == 1:
-            t = templates[0]
-            kw = dict(template_faces=t.faces, target_faces=FX, options=options, progress=progress)
-            if both_feet:
-                feet = predict_feet(t.vertices, t.landmarks, X, **kw)
-                result, other_foot = feet[0], (feet[1] if len(feet) > 1 else None)
-            else:
-                result = predict_landmarks(t.vertices, t.landmarks, X, **kw)
-        else:
-            multi = predict_with_templates(templates, X, target_faces=FX, options=options)
-            result, spread, quality = multi.combined(combine, X, FX), multi.spread, multi.fit_quality
-            t = next(tp for tp in templates if tp.name == multi.chosen)
-    except FootLandmarksError as e:
-        raise UserError(str(e)) from None
-    removed = remove_predictions(target, context.scene) if replace else 0
-    made = _write_result(target, t, X, FX, result, f"Landmarks {target.name}", spread, quality)
-    made.update(result=result, spread=spread, fit_quality=quality, template=t.name,
-                other_foot=other_foot, other_foot_made=None, removed=removed)
-    if other_foot is not None and write_other_foot:    # the same arrays, no second conversion
-        made["other_foot_made"] = _write_result(target, t, X, FX, other_foot,
-                                                f"Landmarks {target.name} (other foot)", None, None)
-    return made
+    inputs = gather_inputs(context, template, target, extra_templates)
+    if result is not None:
+        outcome = {"result": result, "template": inputs.templates[0], "spread": None,
+                   "fit_quality": None, "other_foot": None}
+    else:
+        outcome = compute_prediction(inputs, options, progress, combine, both_feet)
+    return write_prediction(context, target, inputs, outcome, write_other_foot, replace)
 
 
 def _is_ours(ob, target) -> bool:
@@ -235,35 +276,126 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         draw_options(layout, self)
 
     def invoke(self, context, event):
+        """From the panel's button or the menu: the registration runs on a worker thread while
+        the window stays live (the view can be turned, the status bar and the panel show the
+        stage), Esc cancels. Without a window (background mode) it runs as execute() does."""
         settings = getattr(context.scene, "footlandmarks", None)
         if settings is not None:
             copy_options(settings, self)
-        return self.execute(context)
+        if context.window is None or bpy.app.background or _running["job"] is not None:
+            return self.execute(context)
+        t0 = time.perf_counter()
+        try:
+            template, target, extra = self._objects(context)
+            inputs = gather_inputs(context, template, target, extra)
+        except UserError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        options, combine, both = to_options(self), self.combine.lower(), self.both_feet
+        job = Job(lambda progress: compute_prediction(inputs, options, progress, combine, both),
+                  stage="checking the scan")      # what the core does before its first report
+        self._job, self._inputs, self._t0 = job, inputs, t0
+        _running.update(job=job, target=target.name)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        self._show_progress(context)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            job.cancel()
+            self._stop(context)
+            self.report({'INFO'}, "Prediction cancelled; nothing was changed")
+            return {'CANCELLED'}
+        if event.type == 'TIMER' and job.done:
+            self._stop(context)
+            return self._finish(context, job)
+        if event.type == 'TIMER':
+            self._show_progress(context)
+        if event.type.startswith("TIMER") or event.type in _NAVIGATION or event.value == 'NOTHING':
+            return {'PASS_THROUGH'}
+        # clicks and keys (Ctrl+Z, delete, another Predict) wait until the prediction is in:
+        # they would change the scene it is being computed for
+        return {'RUNNING_MODAL'}
+
+    def cancel(self, context):
+        """Blender ends the operator itself (a file loaded, the window closed)."""
+        self._job.cancel()
+        self._stop(context)
+
+    def _show_progress(self, context):
+        job = self._job
+        text = (f"Predicting landmarks on '{self.target}': {job.stage} {100 * job.fraction:.0f} %"
+                f"   (Esc: cancel)")
+        if context.workspace is not None:
+            context.workspace.status_text_set(text)
+        for area in context.window.screen.areas:      # the panel's progress bar
+            if area.type == 'VIEW_3D':
+                area.tag_redraw()
+
+    def _stop(self, context):
+        context.window_manager.event_timer_remove(self._timer)
+        _running.update(job=None, target=None)
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        for area in context.window.screen.areas:
+            if area.type == 'VIEW_3D':
+                area.tag_redraw()
+
+    def _finish(self, context, job):
+        if isinstance(job.error, UserError):
+            self.report({'ERROR'}, str(job.error))
+            return {'CANCELLED'}
+        if job.error is not None:
+            print(job.details, file=sys.stderr)
+            self.report({'ERROR'}, f"footlandmarks stopped on an internal error "
+                                   f"({type(job.error).__name__}: {job.error}); the traceback is "
+                                   "in the system console")
+            return {'CANCELLED'}
+        target = bpy.data.objects.get(self.target)
+        if target is None or target.type != 'MESH':
+            self.report({'ERROR'}, f"the scan '{self.target}' went while its landmarks were "
+                                   "computed; nothing was written")
+            return {'CANCELLED'}
+        made = write_prediction(context, target, self._inputs, job.value, write_other_foot=True,
+                                replace=self.replace)
+        self._report_made(context, made, target, time.perf_counter() - self._t0)
+        return {'FINISHED'}
+
+    def _objects(self, context):
+        template, target = resolve_objects(context, self.template, self.target)
+        # kept on the operator, so Adjust Last Operation and Repeat run on these two
+        # objects even where the panel's pickers or the selection say otherwise by then
+        self.template, self.target = template.name, target.name
+        extra = []
+        if self.templates:
+            extra = [o for o in templates_in(self.templates, target) if o is not template]
+        return template, target, extra
 
     def execute(self, context):
+        """Scripts, Adjust Last Operation, background mode: the whole prediction at once."""
         t0 = time.perf_counter()
         wm = context.window_manager
         wm.progress_begin(0, 100)
         try:
-            template, target = resolve_objects(context, self.template, self.target)
-            # kept on the operator, so Adjust Last Operation and Repeat run on these two
-            # objects even where the panel's pickers or the selection say otherwise by then
-            self.template, self.target = template.name, target.name
-            extra = []
-            if self.templates:
-                extra = [o for o in templates_in(self.templates, target) if o is not template]
+            template, target, extra = self._objects(context)
             made = run_prediction(context, template, target, to_options(self),
                                   progress=lambda f, stage: wm.progress_update(int(100 * f)),
                                   extra_templates=extra, combine=self.combine.lower(),
                                   both_feet=self.both_feet, write_other_foot=True,
                                   replace=self.replace)
-            other = made["other_foot"]
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         finally:
             wm.progress_end()
-        r = made["result"]
+        self._report_made(context, made, target, time.perf_counter() - t0)
+        return {'FINISHED'}
+
+    def _report_made(self, context, made, target, seconds):
+        r, other = made["result"], made["other_foot"]
         worst = max(r.landmark_distance.values())
         for w in r.warnings:
             self.report({'WARNING'}, w)
@@ -278,10 +410,25 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             side += (f"; best of {len(made['fit_quality'])} templates: '{made['template']}'"
                      + (", landmarks = median over templates" if self.combine == 'MEDIAN' else ""))
         self.report({'INFO'}, f"Predicted {len(r.names)} landmarks on '{target.name}' in "
-                              f"{time.perf_counter() - t0:.1f} s: {side}, fit residual "
+                              f"{seconds:.1f} s: {side}, fit residual "
                               f"{convert.length_text(context.scene, r.fit_residual)}, farthest "
                               f"landmark {convert.length_text(context.scene, worst)} from the scan")
-        return {'FINISHED'}
+
+
+# what a running prediction lets through to the window: looking around, never editing
+_NAVIGATION = {'MOUSEMOVE', 'INBETWEEN_MOUSEMOVE', 'MIDDLEMOUSE', 'WHEELUPMOUSE', 'WHEELDOWNMOUSE',
+               'WHEELINMOUSE', 'WHEELOUTMOUSE', 'TRACKPADPAN', 'TRACKPADZOOM', 'MOUSEROTATE',
+               'MOUSESMARTZOOM', 'NDOF_MOTION', 'WINDOW_DEACTIVATE'}
+_NAVIGATION |= {f"NUMPAD_{k}" for k in (*"0123456789", "PERIOD", "PLUS", "MINUS", "SLASH", "ASTERIX")}
+
+# the prediction running in the window, for the panel (one at a time: the modal operator
+# holds the window's input until it ends)
+_running = {"job": None, "target": None}
+
+
+def running_job():
+    """(job, scan name) of the prediction running in the window, or (None, None)."""
+    return _running["job"], _running["target"]
 
 
 class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):

@@ -3,6 +3,7 @@
 import bpy
 
 from . import convert
+from .operators import running_job
 from .props import copy_options, draw_options
 
 
@@ -19,13 +20,21 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
     def draw(self, context):
         s = context.scene.footlandmarks
         layout = self.layout
-        col = layout.column(align=True)
+        job = running_job()[0]
+        top = layout.column()
+        top.enabled = job is None       # greyed while a prediction holds the window's input
+        col = top.column(align=True)
         col.prop(s, "template")
         col.prop(s, "target")
         col.prop(s, "templates", text="Extra")      # "More Templates" does not fit the sidebar
         if s.templates is not None:
             col.prop(s, "combine")
-        draw_options(layout.box(), s)
+        draw_options(top.box(), s)
+        if job is not None:          # Predict pressed: its progress until it is in
+            col = layout.column()
+            col.progress(factor=job.fraction, type='BAR', text=f"{job.stage} {100 * job.fraction:.0f} %")
+            col.label(text="Esc to cancel", icon='TIME')        # the scan: in the status bar
+            return
         row = layout.row()
         row.scale_y = 1.4
         row.enabled = s.template is not None and s.target is not None

@@ -117,7 +117,8 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     options: an Options (Options.paper() for the published settings); keyword
         overrides such as n_nodes=300 are applied on top.
     method: "graph" (the method), "icp" or "cpd" (the paper's baselines).
-    progress: optional callable(fraction in [0, 1], stage name).
+    progress: optional callable(fraction in [0, 1], stage name), called between stages and
+        at every ICP iteration; an exception it raises (a user's cancel) ends the run there.
 
     Raises a FootLandmarksError (a ValueError) with a readable message for bad input.
     Never modifies the arrays passed in.

@@ -131,9 +131,12 @@ def predict_with_templates(templates: list[Template], target_points, *, target_f
     results, quality, errors = {}, {}, {}
     first_error = None
     for i, t in enumerate(templates):
+        # each template's stages as a share of the whole run, named after the template
+        sub = None if progress is None else (
+            lambda f, stage, i=i, name=t.name: progress((i + f) / len(templates), f"{name}: {stage}"))
         try:
             r = predict_landmarks(t.vertices, t.landmarks, X, template_faces=t.faces,
-                                  target_faces=target_faces, options=options)
+                                  target_faces=target_faces, options=options, progress=sub)
         except FootLandmarksError as e:
             errors[t.name] = str(e)
             first_error = first_error or e

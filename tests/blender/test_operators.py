@@ -237,6 +237,8 @@ class _Recorder:
         self.calls = [] if calls is None else calls      # shared by nested rows and columns
 
     def __getattr__(self, name):
+        assert name in bpy.types.UILayout.bl_rna.functions, f"UILayout has no {name}()"
+
         def call(*args, **kwargs):
             self.calls.append((name, args, kwargs))
             # what Blender's UILayout would only print in the sidebar: an unknown property or
@@ -382,3 +384,49 @@ def test_lengths_are_shown_in_the_scenes_units():
     assert length_text(scene, 0.254, 3) == "10\""
     us.system = 'NONE'
     assert length_text(scene, 0.2671, 3) == "0.267"
+
+
+def test_invoke_without_a_window_runs_at_once(scene_with_find):
+    """A script that invokes Predict in background mode (no window to keep live, no modal
+    handler that would ever run) gets the whole prediction before the call returns."""
+    tmpl, scan, truth = scene_with_find
+    assert bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', template=tmpl.name, target=scan.name,
+                                         **FAST) == {'FINISHED'}
+    assert set(predicted_empties(scan)) == set(truth["landmarks"])
+
+
+def test_the_panel_shows_a_running_predictions_progress_instead_of_the_button(scene_with_find, addon):
+    """While Predict runs in the window (its modal operator holds the input), the panel shows
+    the stage and a progress bar where the button was, and the button again once it ends."""
+    import sys
+    import threading
+    tmpl, scan, _ = scene_with_find
+    s = bpy.context.scene.footlandmarks
+    s.template, s.target = tmpl, scan
+    ops, background = sys.modules[addon + ".operators"], sys.modules[addon + ".background"]
+    release, reached = threading.Event(), threading.Event()
+
+    def work(progress):
+        progress(0.4, "non-rigid fit")
+        reached.set()
+        release.wait(10)
+        progress(0.5, "non-rigid fit")       # the cancel lands here
+
+    job = background.Job(work)
+    assert reached.wait(10)
+    ops._running.update(job=job, target=scan.name)
+    try:
+        panel = type("P", (), {"layout": _Recorder()})()
+        bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
+        bars = [c for c in panel.layout.calls if c[0] == "progress"]
+        assert len(bars) == 1 and bars[0][2]["factor"] == 0.4 and "non-rigid fit 40 %" in bars[0][2]["text"]
+        assert not [c for c in panel.layout.calls if c[0] == "operator"]
+        assert any("Esc to cancel" in c[2].get("text", "") for c in panel.layout.calls if c[0] == "label")
+    finally:
+        ops._running.update(job=None, target=None)
+        job.cancel()
+        release.set()
+    assert job.wait(10) and isinstance(job.error, background.Cancelled)
+    panel = type("P", (), {"layout": _Recorder()})()
+    bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
+    assert [c[1][0] for c in panel.layout.calls if c[0] == "operator"] == ["footlandmarks.predict"]

@@ -75,12 +75,35 @@ def test_the_foot_tab_draws_every_panel(session):
 def test_predict_from_the_sidebar_puts_landmarks_on_the_scan(session):
     _, report, _, truth = session
     assert report["template_empties"] == 12                              # the panel's Import
-    assert report["predict"] == ["FINISHED"]
+    # the button starts it on a worker thread; the landmarks arrive when it ends
+    assert report["predict"] == ["RUNNING_MODAL"] and report["running_after_press"]
     got = report["scan_empties"]
     assert sorted(got) == sorted(NAMES)
     err_mm = np.mean([np.linalg.norm(np.subtract(got[n], truth[n])) for n in NAMES]) * 1000
     assert err_mm < 8.0, err_mm                                          # footbench: ~3 mm
     assert f"Landmarks {report['scan']}" in report["collections_after_predict"]
+
+
+def test_the_window_stays_live_and_shows_progress_while_predict_runs(session):
+    """While the registration runs, the window redraws: the panel shows the stage and a
+    progress bar (drawn, not only set), the status bar the stage, rising to the end."""
+    _, report, _, _ = session
+    assert report["draws_while_running"].get("FOOTLM_PT_main", 0) >= 1, report["draws_while_running"]
+    shown = report["progress_shown"]
+    first_run = shown[:next((i for i in range(1, len(shown)) if shown[i][0] < shown[i - 1][0]), len(shown))]
+    assert len(first_run) >= 3, shown
+    assert [f for f, _ in first_run] == sorted(f for f, _ in first_run)
+    assert {"rigid alignment", "non-rigid fit"} & {s for _, s in first_run}, first_run
+
+
+def test_esc_cancels_a_running_prediction_and_changes_nothing(session):
+    _, report, _, _ = session
+    assert report["cancel_press"] == ["RUNNING_MODAL"]
+    assert not report["running_after_cancel"]
+    assert report["collections_after_cancel"] == report["collections_before_cancel"]
+    assert report["objects_after_cancel"] == report["objects_before_cancel"]
+    # and nothing arrives later from the stopped worker
+    assert report["collections_after_cancel_settled"] == report["collections_before_cancel"]
 
 
 def test_undo_takes_the_prediction_back_and_redo_restores_it(session):
@@ -113,7 +136,7 @@ def test_selecting_a_landmark_redraws_its_scans_landmarks(session):
 
 def test_predict_pressed_again_replaces_the_first_prediction(session):
     _, report, _, _ = session
-    assert report["predict_again"] == ["FINISHED"]
+    assert report["predict_again"] == ["RUNNING_MODAL"]
     assert report["collections_after_predict_again"] == report["collections_after_predict"]
     assert report["scan_children_after_predict_again"] == 12
 

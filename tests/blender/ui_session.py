@@ -29,7 +29,8 @@ faulthandler.enable()     # a crash in the window prints where the Python side w
 ARGS = sys.argv[sys.argv.index("--") + 1:]
 TEMPLATE, LANDMARKS, SCAN, OUT = ARGS[:4]
 MOD = next((m for m in bpy.context.preferences.addons.keys() if m.endswith(".footlandmarks")), None)
-report = {"addon": MOD, "steps": [], "draws": {}, "shots": []}
+report = {"addon": MOD, "steps": [], "draws": {}, "shots": [], "draws_while_running": {},
+          "progress_shown": []}
 
 
 def finish(code):
@@ -48,11 +49,26 @@ def count_draws():
         # so a wrapper with extra defaulted arguments crashes it
         def draw(self, context):
             report["draws"][name] = report["draws"].get(name, 0) + 1
+            if running():
+                report["draws_while_running"][name] = report["draws_while_running"].get(name, 0) + 1
             original(self, context)
         return draw
 
-    for cls in (*sys.modules[MOD + ".panel"].classes, sys.modules[MOD + ".operators"].FOOTLM_OT_predict):
+    ops = sys.modules[MOD + ".operators"]
+    for cls in (*sys.modules[MOD + ".panel"].classes, ops.FOOTLM_OT_predict):
         cls.draw = counted(cls.draw, cls.__name__)
+    shown = ops.FOOTLM_OT_predict._show_progress
+
+    def show_progress(self, context):      # what the status bar is told while Predict runs
+        job = self._job
+        report["progress_shown"].append([job.fraction, job.stage])
+        shown(self, context)
+    ops.FOOTLM_OT_predict._show_progress = show_progress
+
+
+def running():
+    """Whether a prediction runs in the window (the modal Predict, on its worker thread)."""
+    return sys.modules[MOD + ".operators"].running_job()[0] is not None
 
 
 def view3d():
@@ -155,7 +171,32 @@ def step_before_predict_shot():
 
 
 def step_predict():
+    """The button: the prediction starts on a worker thread and the window stays live."""
     report["predict"] = press_predict()
+    report["running_after_press"] = running()
+    return 0.25
+
+
+def step_while_predicting_shot():
+    if running():
+        shot("2a_predicting.png")
+
+
+def wait_for_prediction(name):
+    """A step that comes back every 0.2 s until the running prediction is in (at most 60 s)."""
+    def step():
+        waited = report.setdefault("waited", {})
+        waited[name] = waited.get(name, 0.0) + 0.2
+        if running():
+            if waited[name] > 60:
+                raise RuntimeError(f"{name}: the prediction did not end in 60 s")
+            STEPS.insert(0, step)
+            return 0.2
+    step.__name__ = f"wait_for_{name}"
+    return step
+
+
+def step_after_predict():
     scan = bpy.data.objects[report["scan"]]
     report["scan_empties"] = {e["landmark_id"]: list(e.matrix_world.translation)
                               for e in scan.children if "landmark_id" in e.keys()}
@@ -192,10 +233,34 @@ def step_after_redo():
     report["collections_after_redo"] = collection_names()
 
 
+def step_cancel_predict():
+    """Predict pressed, then Esc before it is in: nothing may change."""
+    report["collections_before_cancel"] = collection_names()
+    report["objects_before_cancel"] = sorted(o.name for o in bpy.data.objects)
+    report["cancel_press"] = press_predict()
+    key('ESC')
+    return 0.5
+
+
+def step_after_cancel():
+    report["running_after_cancel"] = running()
+    report["collections_after_cancel"] = collection_names()
+    report["objects_after_cancel"] = sorted(o.name for o in bpy.data.objects)
+    return 2.0        # longer than the cancelled run would have taken: nothing may arrive late
+
+
+def step_after_cancel_settled():
+    report["collections_after_cancel_settled"] = collection_names()
+
+
 def step_predict_again():
     """Predict pressed a second time: the new prediction replaces the first (Replace Previous)."""
     report["predict_again"] = press_predict()
+
+
+def step_after_predict_again():
     report["collections_after_predict_again"] = collection_names()
+    report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
     report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
 
 
@@ -280,10 +345,13 @@ def step_after_export():
 
 
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
+         step_while_predicting_shot, wait_for_prediction("predict"), step_after_predict,
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
          step_adjust_panel_shot, step_adjust_last_operation, step_select_landmark,
          step_landmark_shot,
-         step_undo, step_after_undo, step_after_redo, step_predict_again,
+         step_undo, step_after_undo, step_after_redo,
+         step_cancel_predict, step_after_cancel, step_after_cancel_settled,
+         step_predict_again, wait_for_prediction("predict_again"), step_after_predict_again,
          step_export_with_the_file_browser, step_export_confirm, step_after_export]
 
 
