@@ -104,6 +104,7 @@ def test_esc_cancels_a_running_prediction_and_changes_nothing(session):
     assert report["objects_after_cancel"] == report["objects_before_cancel"]
     # and nothing arrives later from the stopped worker
     assert report["collections_after_cancel_settled"] == report["collections_before_cancel"]
+    assert report["fit_seconds_after_cancel_settled"] == report["fit_seconds_before_cancel"]
 
 
 def test_undo_takes_the_prediction_back_and_redo_restores_it(session):

@@ -97,6 +97,12 @@ def fit_iterations():
     return [o.get("footlandmarks_iterations") for o in bpy.data.objects if o.get("footlandmarks_target")]
 
 
+def fit_seconds():
+    """footlandmarks_seconds of every fitted copy: a new run's copy, even under the old one's
+    name (Replace Previous), has its own."""
+    return [o.get("footlandmarks_seconds") for o in bpy.data.objects if o.get("footlandmarks_target")]
+
+
 def press_predict():
     """What the panel's button does: the operator invoked from the sidebar region, with an
     undo step (True: a button pushes one, a script's call does not by default)."""
@@ -237,6 +243,7 @@ def step_cancel_predict():
     """Predict pressed, then Esc before it is in: nothing may change."""
     report["collections_before_cancel"] = collection_names()
     report["objects_before_cancel"] = sorted(o.name for o in bpy.data.objects)
+    report["fit_seconds_before_cancel"] = fit_seconds()
     report["cancel_press"] = press_predict()
     key('ESC')
     return 0.5
@@ -251,6 +258,7 @@ def step_after_cancel():
 
 def step_after_cancel_settled():
     report["collections_after_cancel_settled"] = collection_names()
+    report["fit_seconds_after_cancel_settled"] = fit_seconds()
 
 
 def step_predict_again():
