@@ -6,6 +6,8 @@ is read as n values). matrix_world is refreshed with view_layer.update()
 before it is read, since objects created in the same script carry a stale one.
 """
 
+import time
+
 import bpy
 import numpy as np
 from mathutils import Matrix, Vector
@@ -79,13 +81,54 @@ def landmark_name(empty) -> str:
     return str(v) if v not in (None, "") else empty.name
 
 
-def read_landmarks(obj) -> dict:
-    """{landmark id: world position} for obj's landmark Empties."""
+def read_landmarks(obj, empties=None) -> dict:
+    """{landmark id: world position} for obj's landmark Empties (or the given ones)."""
     bpy.context.view_layer.update()
     out = {}
-    for e in landmark_empties(obj):
+    for e in landmark_empties(obj) if empties is None else empties:
         out[landmark_name(e)] = np.array(e.matrix_world.translation[:], dtype=np.float64)
     return out
+
+
+def duplicate_ids(empties) -> dict:
+    """{landmark id: [Empty names]} for the ids more than one of empties carries."""
+    by_id = {}
+    for e in empties:
+        by_id.setdefault(landmark_name(e), []).append(e.name)
+    return {k: v for k, v in by_id.items() if len(v) > 1}
+
+
+def landmark_owner(ob):
+    """The mesh whose landmarks a click on ob means: a landmark Empty's parent, a fitted copy's
+    scan (a click on either in the viewport is about that scan's landmarks), else ob itself."""
+    if ob.type == 'EMPTY' and ob.parent is not None and ob.parent.type == 'MESH':
+        return ob.parent
+    if ob.get("footlandmarks_template") is not None:
+        return bpy.data.objects.get(str(ob.get("footlandmarks_target")), ob)
+    return ob
+
+
+def collection_of(empty) -> str:
+    return empty.users_collection[0].name if empty.users_collection else ""
+
+
+def one_set(empties, active=None):
+    """Of Empties where ids repeat (predictions kept side by side, Replace Previous off), one
+    set: the active Empty's collection's, else the newest prediction's. Returns (the Empties,
+    the collection's name or None where nothing repeats)."""
+    if not duplicate_ids(empties):
+        return list(empties), None
+    groups = {}
+    for e in empties:
+        groups.setdefault(collection_of(e), []).append(e)
+    if active is not None and active in empties:
+        name = collection_of(active)
+    else:
+        def made(name):       # when our collection was made; older files: by name (.001 after)
+            col = bpy.data.collections.get(name)
+            return (float(col.get("footlandmarks_made", 0.0)) if col is not None else 0.0, name)
+        name = max(groups, key=made)
+    return groups[name], name
 
 
 def add_landmark_empties(parent, landmarks: dict, collection, size: float | None = None,
@@ -140,6 +183,7 @@ def new_collection(base_name: str, parent_collection=None):
     """A new collection (Blender makes the name unique), linked under parent or the scene."""
     col = bpy.data.collections.new(base_name)
     (parent_collection or bpy.context.scene.collection).children.link(col)
+    col["footlandmarks_made"] = time.time()      # which prediction is the newest (one_set)
     return col
 
 

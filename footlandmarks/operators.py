@@ -28,8 +28,13 @@ MEASURE_PREFIX = "measure_"
 
 def fit_objects_for(scan) -> list:
     """The fit objects of every prediction made on scan, oldest first."""
-    return [o for o in bpy.data.objects if o.get("footlandmarks_target") == scan.name
+    fits = [o for o in bpy.data.objects if o.get("footlandmarks_target") == scan.name
             and o.get("footlandmarks_template") is not None]
+
+    def made(fit):        # its collection's making time (convert.new_collection); else by name
+        col = fit.users_collection[0] if fit.users_collection else None
+        return float(col.get("footlandmarks_made", 0.0)) if col is not None else 0.0
+    return sorted(fits, key=made)        # stable: objects without a time keep their order
 
 
 class UserError(Exception):
@@ -74,10 +79,17 @@ def resolve_objects(context, template_name: str, target_name: str):
 
 
 def _template_arrays(template, depsgraph):
-    landmarks = convert.read_landmarks(template)
-    if not landmarks:
+    empties = convert.landmark_empties(template)
+    if not empties:
         raise UserError(f"the template '{template.name}' has no landmarks: parent Empties to it "
                         "(or import a landmark file onto it)")
+    twice = convert.duplicate_ids(empties)
+    if twice:
+        name, names = next(iter(twice.items()))
+        raise UserError(f"the template '{template.name}' has {len(names)} Empties for the landmark "
+                        f"'{name}' ({', '.join(names)}); keep one (the landmark_id property names "
+                        "the landmark)")
+    landmarks = convert.read_landmarks(template, empties)
     V, F = convert.world_mesh(template, depsgraph)
     if len(V) == 0:
         raise UserError(f"the mesh '{template.name}' is empty: it has no vertices")
@@ -487,15 +499,23 @@ class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
         if ob is None:
             self.report({'ERROR'}, "no object to export landmarks from")
             return {'CANCELLED'}
-        lm = convert.read_landmarks(ob)
-        if not lm:
+        # a landmark Empty or a fitted copy clicked in the viewport: its scan's landmarks, as
+        # the panel shows them
+        active, ob = ob, convert.landmark_owner(ob)
+        empties, chosen = convert.one_set(convert.landmark_empties(ob), active)
+        if not empties:
             self.report({'ERROR'}, f"'{ob.name}' has no landmark Empties")
             return {'CANCELLED'}
+        if chosen is not None and active not in empties:
+            self.report({'WARNING'}, f"'{ob.name}' holds several predictions (Replace Previous "
+                                     f"off); exported the newest, '{chosen}' (select one of "
+                                     "another's Empties to export that one)")
+        lm = convert.read_landmarks(ob, empties)
         path = bpy.path.abspath(self.filepath)
         fmt = self.file_format
         if fmt == 'AUTO':
             fmt = 'CSV' if path.lower().endswith(".csv") else 'JSON'
-        dist = {convert.landmark_name(e): e.get("distance_to_scan") for e in convert.landmark_empties(ob)}
+        dist = {convert.landmark_name(e): e.get("distance_to_scan") for e in empties}
         try:
             if fmt == 'CSV':
                 write_landmarks_csv(path, lm, {"distance_to_scan": dist} if any(

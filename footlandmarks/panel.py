@@ -45,16 +45,6 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
             copy_options(s, op)
 
 
-def _owner(ob):
-    """The mesh a landmark Empty or a fitted copy belongs to (a click on one in the viewport
-    should still show its scan's landmarks), else ob itself."""
-    if ob.type == 'EMPTY' and ob.parent is not None and ob.parent.type == 'MESH':
-        return ob.parent
-    if ob.get("footlandmarks_template") is not None:
-        return bpy.data.objects.get(str(ob.get("footlandmarks_target")), ob)
-    return ob
-
-
 class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
     bl_label = "Landmarks of Active Object"
     bl_idname = "FOOTLM_PT_landmarks"
@@ -66,7 +56,7 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
         if ob is None:
             layout.label(text="No active object")
             return
-        active, ob = ob, _owner(ob)
+        active, ob = ob, convert.landmark_owner(ob)
         if ob is not active:
             layout.label(text=ob.name, icon='OUTLINER_OB_MESH')
         empties = convert.landmark_empties(ob)
@@ -80,9 +70,7 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
             row.label(text="To Scan")
             if any(e.get("spread") is not None for e in empties):
                 row.label(text="Spread")
-        def group(e):
-            return e.users_collection[0].name if e.users_collection else ""
-
+        group = convert.collection_of
         # several predictions kept side by side (Replace Previous off): one heading each,
         # so the same names do not run together
         several = len({group(e) for e in empties}) > 1
@@ -118,9 +106,14 @@ class FOOTLM_PT_measurements(_FootPanel, bpy.types.Panel):
         if ob is None:
             layout.label(text="No active object")
             return
+        active = ob
         if ob.get("footlandmarks_target") is None:
-            ob = _owner(ob)             # a landmark Empty: its scan's latest prediction
-        fit = ob if ob.get("footlandmarks_target") else (fit_objects_for(ob) or [None])[-1]
+            ob = convert.landmark_owner(ob)
+        fits = fit_objects_for(ob)
+        # a landmark Empty: its own prediction's fit; else the scan's newest
+        mine = [f for f in fits if active.type == 'EMPTY' and f.users_collection
+                and convert.collection_of(active) == convert.collection_of(f)]
+        fit = ob if ob.get("footlandmarks_target") else (mine or fits or [None])[-1]
         if fit is None:
             layout.label(text=f"No prediction on '{ob.name}' yet", icon='INFO')
             return

@@ -142,6 +142,7 @@ def small_tetra_cloud(n=200, seed=0):
     ("flat_mesh", "plane"),
     ("same_object", "both the template and the scan"),
     ("missing_name", "no object named"),
+    ("landmark_twice", "has 2 Empties for the landmark 'heel' \\(heel, heel.001\\)"),
 ])
 def test_bad_context_raises_clear_error(case, message):
     X = small_tetra_cloud()
@@ -170,6 +171,8 @@ def test_bad_context_raises_clear_error(case, message):
         kw["target"] = "tmpl"
     elif case == "missing_name":
         kw["target"] = "nope"
+    elif case == "landmark_twice":      # which of the two would it take?
+        annotate(tmpl, {"heel": X[2]})
     before = mesh_bytes(tmpl)
     n_objects = len(bpy.data.objects)
     with pytest.raises(RuntimeError, match=message):
@@ -430,3 +433,37 @@ def test_the_panel_shows_a_running_predictions_progress_instead_of_the_button(sc
     panel = type("P", (), {"layout": _Recorder()})()
     bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
     assert [c[1][0] for c in panel.layout.calls if c[0] == "operator"] == ["footlandmarks.predict"]
+
+
+def test_export_takes_what_the_panel_shows(scene_with_find, tmp_path):
+    """Export with a landmark Empty or the fitted copy active (a click in the viewport) writes
+    its scan's landmarks, as the panel lists them. With two predictions kept side by side
+    (Replace Previous off) ids repeat: the newest set is written, with a warning, or the set
+    of the Empty that is active."""
+    from footlandmarks.core.landmarks import read_landmarks
+    tmpl, scan, truth = scene_with_find
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
+    first = predicted_empties(scan)
+    fit = next(o for o in bpy.data.objects if o.get("footlandmarks_target") == scan.name)
+    out = tmp_path / "lm.json"
+    for active in (next(e for e in scan.children if e["landmark_id"] == "heel"), fit, scan):
+        bpy.context.view_layer.objects.active = active
+        assert bpy.ops.footlandmarks.export_landmarks(filepath=str(out)) == {'FINISHED'}
+        got = read_landmarks(str(out))
+        assert sorted(got) == sorted(truth["landmarks"])
+        assert max(np.linalg.norm(got[n] - first[n]) for n in got) < 1e-6
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, replace=False,
+                                  customize=True, iterations=2)
+    newer = bpy.data.collections["Landmarks scan_007.001"]
+    newest = {e["landmark_id"]: np.array(e.matrix_world.translation[:]) for e in newer.objects
+              if e.type == 'EMPTY'}
+    assert max(np.linalg.norm(newest[n] - first[n]) for n in first) > 1e-5     # another fit
+    bpy.context.view_layer.objects.active = scan
+    assert bpy.ops.footlandmarks.export_landmarks(filepath=str(out)) == {'FINISHED'}
+    got = read_landmarks(str(out))
+    assert sorted(got) == sorted(first) and max(np.linalg.norm(got[n] - newest[n]) for n in got) < 1e-6
+    older = next(e for e in bpy.data.collections["Landmarks scan_007"].objects if e.type == 'EMPTY')
+    bpy.context.view_layer.objects.active = older
+    assert bpy.ops.footlandmarks.export_landmarks(filepath=str(out)) == {'FINISHED'}
+    got = read_landmarks(str(out))
+    assert max(np.linalg.norm(got[n] - first[n]) for n in got) < 1e-6
