@@ -104,8 +104,23 @@ def landmark_owner(ob):
     if ob.type == 'EMPTY' and ob.parent is not None and ob.parent.type == 'MESH':
         return ob.parent
     if ob.get("footlandmarks_template") is not None:
+        if SCAN_REF in ob.keys():
+            return ob[SCAN_REF] or ob         # None: the scan was deleted
         return bpy.data.objects.get(str(ob.get("footlandmarks_target")), ob)
     return ob
+
+
+# on our collections and fitted copies: the scan they were made for, as a reference (it
+# follows a rename; deleting the scan clears it); footlandmarks_target keeps its name
+SCAN_REF = "footlandmarks_scan"
+
+
+def made_for(idblock, scan) -> bool:
+    """Whether our collection or fitted copy was made for scan (files from before the
+    reference: by the scan's name)."""
+    if SCAN_REF in idblock.keys():
+        return idblock[SCAN_REF] == scan
+    return idblock.get("footlandmarks_target") == scan.name
 
 
 def collection_of(empty) -> str:

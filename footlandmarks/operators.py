@@ -28,8 +28,8 @@ MEASURE_PREFIX = "measure_"
 
 def fit_objects_for(scan) -> list:
     """The fit objects of every prediction made on scan, oldest first."""
-    fits = [o for o in bpy.data.objects if o.get("footlandmarks_target") == scan.name
-            and o.get("footlandmarks_template") is not None]
+    fits = [o for o in bpy.data.objects if o.get("footlandmarks_template") is not None
+            and convert.made_for(o, scan)]
 
     def made(fit):        # its collection's making time (convert.new_collection); else by name
         col = fit.users_collection[0] if fit.users_collection else None
@@ -195,7 +195,7 @@ def remove_predictions(target, scene) -> int:
     """Delete the earlier predictions on target: the collections made for it and what the
     predictions put there. Anything else found in such a collection is kept (moved to
     scene's own collection if it is in no other). Returns the number of collections removed."""
-    cols = [c for c in bpy.data.collections if c.get("footlandmarks_target") == target.name]
+    cols = [c for c in bpy.data.collections if convert.made_for(c, target)]
     for col in cols:
         for ob in list(col.objects):
             if _is_ours(ob, target):
@@ -234,8 +234,9 @@ def _write_result(target, t, X, FX, result, collection_name, spread, quality) ->
             fit["footlandmarks_fit_quality_" + name] = float(q)
     fit["footlandmarks_warnings"] = "\n".join(result.warnings)
     fit["footlandmarks_template"] = t.name
-    fit["footlandmarks_target"] = target.name
-    col["footlandmarks_target"] = target.name
+    for ours in (fit, col):
+        ours["footlandmarks_target"] = target.name
+        ours[convert.SCAN_REF] = target
     left_out = None
     if result.scan_kept is not None:
         # what the registration left out (a floor, a leg), as a copy in world space, so the

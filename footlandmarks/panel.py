@@ -118,7 +118,7 @@ class FOOTLM_PT_measurements(_FootPanel, bpy.types.Panel):
             layout.label(text=f"No prediction on '{ob.name}' yet", icon='INFO')
             return
         side = {"same": "same side as template", "mirrored": "opposite side (mirrored)"}
-        layout.label(text=f"{fit.get('footlandmarks_target')}: "
+        layout.label(text=f"{convert.landmark_owner(fit).name}: "
                           f"{side.get(fit.get('footlandmarks_side'), fit.get('footlandmarks_side'))}")
         col = layout.column(align=True)
         for key in sorted(k for k in fit.keys() if k.startswith(MEASURE_PREFIX)):

@@ -104,6 +104,20 @@ def test_predict_again_replaces_the_previous_prediction_and_nothing_else(scene_w
              if c[0] == "label" and c[2].get("icon") == 'OUTLINER_COLLECTION']
     assert heads == ["Landmarks scan_007", "Landmarks scan_007.001", "Scene Collection"]  # 12, 12, mine
     assert len(tmpl.children) == 12
+    # the scan renamed: its predictions are still its own (replaced, listed, measured)
+    scan.name = "renamed_scan"
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)
+    assert [c.name for c in bpy.data.collections if c.name.startswith("Landmarks ")] == [
+        "Landmarks renamed_scan"]
+    assert len([e for e in scan.children if "distance_to_scan" in e.keys()]) == 12
+    fit = next(o for o in bpy.data.objects if o.get("footlandmarks_template"))
+    assert fit["footlandmarks_target"] == "renamed_scan"
+    bpy.context.view_layer.objects.active = fit
+    panel = type("P", (), {"layout": _Recorder()})()
+    bpy.types.FOOTLM_PT_measurements.draw(panel, bpy.context)
+    assert panel.layout.calls[0][2]["text"].startswith("renamed_scan: ")
+    scan.name = "scan_007"
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, replace=False, **FAST)
     # a run that fails removes nothing
     bare = make_object("bare_template", *convert.world_mesh(tmpl))
     with pytest.raises(RuntimeError, match="landmark"):
