@@ -20,7 +20,7 @@ from .core.geometry import faces_within
 from .core.templates import Template, predict_with_templates
 from .core.landmarks import read_landmarks as read_landmark_file
 from .core.landmarks import write_landmarks_csv, write_landmarks_json
-from .props import RegistrationOptions, copy_options, draw_options, to_options
+from .props import RegistrationOptions, copy_options, draw_options, landmark_suggestions, to_options
 
 
 MEASURE_PREFIX = "measure_"
@@ -481,6 +481,68 @@ class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):
         return {'FINISHED'}
 
 
+class FOOTLM_OT_add_landmark(bpy.types.Operator):
+    """Add a landmark Empty to the active mesh at the 3D cursor, on the mesh's surface
+    (place the cursor with Shift+Right-click), for annotating a template"""
+
+    bl_idname = "footlandmarks.add_landmark"
+    bl_label = "Add Landmark at Cursor"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    name: StringProperty(name="Landmark", default="", description="The landmark's id, e.g. heel")
+    object_name: StringProperty(name="Object", default="",
+                                description="Mesh to annotate (default: the active object, or the "
+                                            "mesh of the active landmark Empty)")
+    snap: BoolProperty(name="Snap to Surface", default=True,
+                       description="Put it on the mesh's surface point nearest the cursor (modifiers "
+                                   "and shape keys applied, as Predict sees the mesh)")
+    replace: BoolProperty(name="Replace Existing", default=False,
+                          description="Move the landmark there if the mesh already has one of this id")
+
+    def execute(self, context):
+        ob = bpy.data.objects.get(self.object_name) if self.object_name else context.active_object
+        if ob is not None:
+            ob = convert.landmark_owner(ob)    # an Empty just added is active: keep annotating its mesh
+        if ob is None or ob.type != 'MESH':
+            self.report({'ERROR'}, "make the mesh to annotate the active object")
+            return {'CANCELLED'}
+        name = self.name.strip()
+        if not name:
+            self.report({'ERROR'}, "type the landmark's name first (its id, e.g. heel)")
+            return {'CANCELLED'}
+        existing = [e for e in convert.landmark_empties(ob) if convert.landmark_name(e) == name]
+        if existing and not self.replace:
+            self.report({'ERROR'}, f"'{ob.name}' already has a landmark '{name}'; enable Replace "
+                                   "Existing or choose another name")
+            return {'CANCELLED'}
+        where = context.scene.cursor.location.copy()
+        if self.snap:
+            depsgraph = context.evaluated_depsgraph_get()
+            world, evaluated = ob.matrix_world, ob.evaluated_get(depsgraph)
+            found = False
+            if len(evaluated.data.polygons):      # else Blender raises "could not create ..."
+                found, local, _, _ = evaluated.closest_point_on_mesh(world.inverted() @ where,
+                                                                     depsgraph=depsgraph)
+            if not found:
+                self.report({'ERROR'}, f"'{ob.name}' has no faces to snap to; turn Snap to Surface off")
+                return {'CANCELLED'}
+            where = world @ local
+        others = convert.landmark_empties(ob)      # beside them, as large as they are
+        size = others[0].empty_display_size if others else 0.015 * max(ob.dimensions.length, 1e-6)
+        homes = [c for e in others for c in e.users_collection] + list(ob.users_collection)
+        col = homes[0] if homes else context.scene.collection
+        for e in existing:
+            bpy.data.objects.remove(e)
+        convert.add_landmark_empties(ob, {name: where}, col, size=size)
+        settings = getattr(context.scene, "footlandmarks", None)
+        if settings is not None and settings.landmark_name == self.name:
+            # the panel's field moves on to the next name the other templates have
+            nxt = landmark_suggestions(context)
+            settings.landmark_name = nxt[0] if nxt else ""
+        self.report({'INFO'}, f"Added landmark '{name}' to '{ob.name}'")
+        return {'FINISHED'}
+
+
 class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
     """Write the active object's landmarks (world coordinates) to JSON or CSV"""
 
@@ -530,6 +592,7 @@ class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
         return {'FINISHED'}
 
 
-classes = (FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_export_landmarks)
+classes = (FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_add_landmark,
+           FOOTLM_OT_export_landmarks)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

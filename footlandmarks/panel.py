@@ -92,6 +92,14 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("footlandmarks.import_landmarks", icon='IMPORT', text="Import")
         row.operator("footlandmarks.export_landmarks", icon='EXPORT', text="Export")
+        # annotating by hand: a name (the other templates' are offered), then the cursor's place
+        s = scene.footlandmarks
+        row = layout.row(align=True)
+        row.prop(s, "landmark_name", text="", icon='EMPTY_DATA')
+        sub = row.row(align=True)
+        sub.enabled = bool(s.landmark_name.strip())
+        op = sub.operator("footlandmarks.add_landmark", icon='PIVOT_CURSOR', text="Add at Cursor")
+        op.name = s.landmark_name
 
 
 class FOOTLM_PT_measurements(_FootPanel, bpy.types.Panel):

@@ -1,8 +1,10 @@
 """Registration settings shared by the sidebar panel and the predict operator."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
 
+from . import convert
 from .core.options import Options
 
 PRESETS = [
@@ -97,6 +99,27 @@ def copy_options(src, dst) -> None:
         setattr(dst, name, getattr(src, name))
 
 
+def landmark_suggestions(context) -> list:
+    """Landmark ids other annotated meshes in the file have and the active mesh lacks (when
+    annotating a second template, the first one's names), in the first such mesh's order."""
+    ob = context.active_object
+    owner = convert.landmark_owner(ob) if ob is not None else None
+    have = {convert.landmark_name(e) for e in convert.landmark_empties(owner)} if owner else set()
+    out = []
+    for other in bpy.data.objects:
+        if other.type != 'MESH' or other == owner:
+            continue
+        for e in convert.landmark_empties(other):
+            name = convert.landmark_name(e)
+            if convert.LANDMARK_ID in e.keys() and name not in have and name not in out:
+                out.append(name)
+    return out
+
+
+def _search_names(self, context, edit_text):
+    return [n for n in landmark_suggestions(context) if edit_text.lower() in n.lower()]
+
+
 class FOOTLM_PG_settings(RegistrationOptions, bpy.types.PropertyGroup):
     template: PointerProperty(name="Template", type=bpy.types.Object, poll=_is_mesh,
                               description="Annotated template foot (a mesh with landmark Empties)")
@@ -105,6 +128,10 @@ class FOOTLM_PG_settings(RegistrationOptions, bpy.types.PropertyGroup):
     templates: PointerProperty(name="More Templates", type=bpy.types.Collection,
                                description="Optional: a collection of annotated templates; each is "
                                            "registered and the best fit kept")
+    landmark_name: StringProperty(name="Landmark", default="", search=_search_names,
+                                  search_options={'SUGGESTION'},
+                                  description="Id of the landmark Add at Cursor puts on the active "
+                                              "mesh (offers the names other templates have)")
 
 
 classes = (FOOTLM_PG_settings,)

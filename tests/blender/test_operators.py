@@ -481,3 +481,81 @@ def test_export_takes_what_the_panel_shows(scene_with_find, tmp_path):
     assert bpy.ops.footlandmarks.export_landmarks(filepath=str(out)) == {'FINISHED'}
     got = read_landmarks(str(out))
     assert max(np.linalg.norm(got[n] - first[n]) for n in got) < 1e-6
+
+
+def _cube(name, location, scale):
+    """A closed cube of side 2 (local), placed and scaled: its surface is known exactly."""
+    V = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    ob = make_object(name, V, F, location=location)
+    ob.scale = scale
+    bpy.context.view_layer.update()
+    return ob
+
+
+def test_add_landmark_at_the_cursor_annotates_the_surface(addon):
+    """Annotating by hand: the 3D cursor near the mesh, a name, Add at Cursor: a landmark
+    Empty on the surface point nearest the cursor (in world space, the object moved and
+    scaled), parented and tagged like imported ones; the mesh itself untouched."""
+    import sys
+    cube = _cube("annotated", (1.0, 2.0, 3.0), (0.1, 0.2, 0.05))     # top face at z = 3.05
+    before = mesh_bytes(cube)
+    bpy.context.view_layer.objects.active = cube
+    bpy.context.scene.cursor.location = (1.03, 2.1, 3.2)
+    assert bpy.ops.footlandmarks.add_landmark(name="heel") == {'FINISHED'}
+    (e,) = cube.children
+    assert e["landmark_id"] == "heel" and e.parent == cube
+    assert np.allclose(e.matrix_world.translation[:], (1.03, 2.1, 3.05), atol=1e-5)
+    assert mesh_bytes(cube) == before
+    bpy.context.scene.cursor.location = (1.0, 2.0, 2.0)
+    assert bpy.ops.footlandmarks.add_landmark(name="toe", snap=False) == {'FINISHED'}
+    from footlandmarks import convert
+    got = convert.read_landmarks(cube)
+    assert sorted(got) == ["heel", "toe"] and np.allclose(got["toe"], (1.0, 2.0, 2.0))
+    # the same id again: refused, or moved with Replace Existing; never two of one id
+    with pytest.raises(RuntimeError, match="already has a landmark 'heel'"):
+        bpy.ops.footlandmarks.add_landmark(name="heel")
+    bpy.context.scene.cursor.location = (1.0, 2.0, 4.0)
+    assert bpy.ops.footlandmarks.add_landmark(name="heel", replace=True) == {'FINISHED'}
+    got = convert.read_landmarks(cube)
+    assert len(cube.children) == 2 and np.allclose(got["heel"], (1.0, 2.0, 3.05), atol=1e-5)
+    # with the new Empty active (just clicked), it still annotates its mesh
+    bpy.context.view_layer.objects.active = next(c for c in cube.children if c["landmark_id"] == "toe")
+    assert bpy.ops.footlandmarks.add_landmark(name="arch1", snap=False) == {'FINISHED'}
+    assert len(cube.children) == 3
+    with pytest.raises(RuntimeError, match="type the landmark's name"):
+        bpy.ops.footlandmarks.add_landmark(name="  ")
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    bpy.context.scene.collection.objects.link(cam)
+    bpy.context.view_layer.objects.active = cam
+    with pytest.raises(RuntimeError, match="make the mesh to annotate the active object"):
+        bpy.ops.footlandmarks.add_landmark(name="heel")
+    cloud = make_object("points_only", np.random.default_rng(0).normal(size=(20, 3)))
+    bpy.context.view_layer.objects.active = cloud
+    with pytest.raises(RuntimeError, match="no faces to snap to"):
+        bpy.ops.footlandmarks.add_landmark(name="heel")
+    assert not cloud.children
+
+
+def test_annotating_a_second_template_offers_the_first_ones_names(addon):
+    """The panel's name field offers the ids the other templates have and this one lacks, in
+    their order, and moves on to the next after each Add at Cursor."""
+    import sys
+    props = sys.modules[addon + ".props"]
+    first = _cube("first_template", (0, 0, 0), (1, 1, 1))
+    annotate(first, {"heel": np.zeros(3), "big_toe_tip": np.ones(3), "arch1": -np.ones(3)})
+    second = _cube("second_template", (5, 0, 0), (1, 1, 1))
+    bpy.context.view_layer.objects.active = second
+    assert props.landmark_suggestions(bpy.context) == ["arch1", "big_toe_tip", "heel"]
+    s = bpy.context.scene.footlandmarks
+    s.landmark_name = "arch1"
+    bpy.context.scene.cursor.location = (5, 0, 2)
+    assert bpy.ops.footlandmarks.add_landmark(name=s.landmark_name) == {'FINISHED'}
+    assert s.landmark_name == "big_toe_tip"
+    assert props._search_names(s, bpy.context, "TOE") == ["big_toe_tip"]
+    # the panel draws the field and the button with that name
+    panel = type("P", (), {"layout": _Recorder()})()
+    bpy.types.FOOTLM_PT_landmarks.draw(panel, bpy.context)
+    assert any(c[0] == "prop" and c[1][1] == "landmark_name" for c in panel.layout.calls)
+    assert any(c[0] == "operator" and c[1][0] == "footlandmarks.add_landmark" for c in panel.layout.calls)
