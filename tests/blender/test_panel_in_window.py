@@ -140,6 +140,8 @@ def test_predict_pressed_again_replaces_the_first_prediction(session):
     assert report["predict_again"] == ["RUNNING_MODAL"]
     assert report["collections_after_predict_again"] == report["collections_after_predict"]
     assert report["scan_children_after_predict_again"] == 12
+    # the pickers survived Adjust Last Operation, undo and redo
+    assert report["pickers_at_the_end"] == [report["template"], report["scan"]]
 
 
 def test_export_through_the_file_browser_writes_the_landmarks(session):
@@ -153,3 +155,12 @@ def test_export_through_the_file_browser_writes_the_landmarks(session):
     assert sorted(got) == sorted(NAMES)
     # the same settings as the first Predict, so the same landmarks
     assert max(np.linalg.norm(np.subtract(got[n], report["scan_empties"][n])) for n in NAMES) < 1e-6
+
+
+def test_add_landmark_at_cursor_annotates_the_template(session):
+    """The 3D cursor 4 mm off the template's surface, a name, Add at Cursor: a 13th landmark
+    Empty, snapped back onto the surface (within a fraction of a mm of the vertex the cursor
+    was put beside, on a smooth 2k mesh)."""
+    _, report, _, _ = session
+    assert report["add_landmark"] == ["FINISHED"] and report["template_empties_after_add"] == 13
+    assert report["added_landmark_off_vertex_mm"] < 1.0, report["added_landmark_off_vertex_mm"]

@@ -168,6 +168,11 @@ def step_pick_objects():
     s = bpy.context.scene.footlandmarks                # what the two pickers set
     s.template, s.target = bpy.data.objects[report["template"]], bpy.data.objects[report["scan"]]
     bpy.context.view_layer.objects.active = s.target
+    win, area, _ = view3d()
+    with bpy.context.temp_override(window=win, area=area):
+        # a picker changed in the UI pushes an undo step; without it, the undo Adjust Last
+        # Operation makes before its re-run went back to empty pickers
+        bpy.ops.ed.undo_push(message="Pick template and scan")
     report["draws_before_predict"] = dict(report["draws"])
     return 1.5          # seconds: the sidebar's panels slide into place before the screenshot
 
@@ -268,6 +273,8 @@ def step_predict_again():
 
 def step_after_predict_again():
     report["collections_after_predict_again"] = collection_names()
+    s = bpy.context.scene.footlandmarks
+    report["pickers_at_the_end"] = [getattr(s.template, "name", None), getattr(s.target, "name", None)]
     report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
     report["scan_children_after_predict_again"] = len(bpy.data.objects[report["scan"]].children)
 
@@ -352,6 +359,30 @@ def step_after_export():
     report["windows_after_export"] = len(bpy.context.window_manager.windows)
 
 
+def step_add_landmark_at_cursor():
+    """Annotating: the template active, the 3D cursor just off its surface, a name typed in
+    the Landmarks sub-panel, Add at Cursor pressed (from the sidebar, with its undo step)."""
+    tmpl = bpy.data.objects[report["template"]]
+    bpy.context.view_layer.objects.active = tmpl
+    v = tmpl.matrix_world @ tmpl.data.vertices[0].co
+    n = (tmpl.matrix_world.to_3x3() @ tmpl.data.vertices[0].normal).normalized()
+    bpy.context.scene.cursor.location = v + 0.004 * n          # 4 mm off the surface
+    s = bpy.context.scene.footlandmarks
+    s.landmark_name = "my_point"
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        report["add_landmark"] = sorted(bpy.ops.footlandmarks.add_landmark(
+            'INVOKE_DEFAULT', True, name=s.landmark_name))
+    e = next((c for c in tmpl.children if c.get("landmark_id") == "my_point"), None)
+    report["added_landmark_off_vertex_mm"] = None if e is None else (e.matrix_world.translation - v).length * 1000
+    report["template_empties_after_add"] = sum("landmark_id" in c.keys() for c in tmpl.children)
+    return 1.0
+
+
+def step_add_landmark_shot():
+    shot("5_landmark_added.png")
+
+
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
          step_while_predicting_shot, wait_for_prediction("predict"), step_after_predict,
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
@@ -360,7 +391,8 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_undo, step_after_undo, step_after_redo,
          step_cancel_predict, step_after_cancel, step_after_cancel_settled,
          step_predict_again, wait_for_prediction("predict_again"), step_after_predict_again,
-         step_export_with_the_file_browser, step_export_confirm, step_after_export]
+         step_export_with_the_file_browser, step_export_confirm, step_after_export,
+         step_add_landmark_at_cursor, step_add_landmark_shot]
 
 
 def run_next():
