@@ -10,7 +10,7 @@ import sys
 import time
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import convert
@@ -188,7 +188,7 @@ def _is_ours(ob, target) -> bool:
     a user's own annotations on the scan do not), fitted copies, left-out points."""
     if ob.type == 'EMPTY':
         return ob.parent == target and "distance_to_scan" in ob.keys()
-    return ob.get("footlandmarks_template") is not None or ob.get("footlandmarks_left_out_points") is not None
+    return is_ours(ob)
 
 
 def remove_predictions(target, scene) -> int:
@@ -259,6 +259,42 @@ def templates_in(collection_name: str, exclude) -> list:
     return out
 
 
+class FOOTLM_PG_scan_name(bpy.types.PropertyGroup):
+    """One scan of a Selected Scans run, by name (kept on the operator for Adjust Last Operation)."""
+
+
+def is_ours(ob) -> bool:
+    """What a prediction made (fitted copies, left-out points): never a scan to predict on."""
+    return ob.get("footlandmarks_template") is not None or ob.get("footlandmarks_left_out_points") is not None
+
+
+def selected_scans(context, template) -> list:
+    """The selected meshes a Selected Scans run puts landmarks on, by name: all but the template
+    and what earlier predictions made."""
+    return sorted((o for o in (context.selected_objects or [])
+                   if o.type == 'MESH' and o != template and not is_ours(o)), key=lambda o: o.name)
+
+
+def selection_template(context, name: str):
+    """The template of a Selected Scans run: named, else the panel's, else the active mesh
+    when it has landmarks (select the scans, then the template last)."""
+    settings = getattr(context.scene, "footlandmarks", None)
+    if name:
+        template = bpy.data.objects.get(name)
+        if template is None:
+            raise UserError(f"no object named '{name}' for the template")
+    elif settings is not None and settings.template is not None:
+        template = settings.template
+    elif context.active_object is not None and convert.landmark_empties(context.active_object):
+        template = context.active_object
+    else:
+        raise UserError("no template: pick it in the Foot panel, or select the scans and then the "
+                        "template (active)")
+    if template.type != 'MESH':
+        raise UserError(f"the template '{template.name}' is a {template.type.lower()}, not a mesh")
+    return template
+
+
 class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
     """Deform the template onto the scan and put the template's landmarks on the scan"""
 
@@ -266,13 +302,19 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
     bl_label = "Predict Landmarks"
     bl_options = {'REGISTER', 'UNDO'}
 
-    template: StringProperty(name="Template", default="",
+    # SKIP_SAVE: Blender would otherwise fill the objects in from the last run wherever a
+    # button or F3 leaves them unset, instead of the panel's pickers or the selection
+    template: StringProperty(name="Template", default="", options={'SKIP_SAVE'},
                              description="Template object name (default: panel choice or the other selected mesh)")
-    target: StringProperty(name="Scan", default="",
+    target: StringProperty(name="Scan", default="", options={'SKIP_SAVE'},
                            description="Scan object name (default: panel choice or the active object)")
-    templates: StringProperty(name="Template Collection", default="",
+    templates: StringProperty(name="Template Collection", default="", options={'SKIP_SAVE'},
                               description="Also register every annotated mesh in this collection and "
                                           "keep the best fit (per-landmark spread as confidence)")
+    selected_scans: BoolProperty(name="Selected Scans", default=False, options={'SKIP_SAVE'},
+                                 description="Put the landmarks on every selected mesh except the "
+                                             "template, one scan after another")
+    scans: CollectionProperty(type=FOOTLM_PG_scan_name, options={'HIDDEN', 'SKIP_SAVE'})
 
     def draw(self, context):
         """Adjust Last Operation: the panel's layout, not every property in a flat list
@@ -282,11 +324,44 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         layout.use_property_decorate = False
         col = layout.column(align=True)
         col.prop_search(self, "template", bpy.data, "objects")
-        col.prop_search(self, "target", bpy.data, "objects")
+        if self.selected_scans:
+            col.label(text=f"{len(self.scans)} selected scans")
+        else:
+            col.prop_search(self, "target", bpy.data, "objects")
         col.prop_search(self, "templates", bpy.data, "collections", text="Extra")
         if self.templates:
             col.prop(self, "combine")
         draw_options(layout, self)
+
+    # ------------------------------------------------------------------ which objects
+
+    def _objects(self, context):
+        """(template, [scans], extra templates). The names are kept on the operator, so
+        Adjust Last Operation and Repeat run on these objects even where the panel's pickers
+        or the selection say otherwise by then."""
+        if self.selected_scans and len(self.scans):            # a re-run: the same scans
+            template = selection_template(context, self.template)
+            targets = [resolve_objects(context, template.name, n.name)[1] for n in self.scans]
+        elif self.selected_scans:
+            template = selection_template(context, self.template)
+            targets = selected_scans(context, template)
+            if not targets:
+                raise UserError("no scans selected: select the scans (meshes) besides the template")
+            self.scans.clear()
+            for o in targets:
+                self.scans.add().name = o.name
+        else:
+            template, target = resolve_objects(context, self.template, self.target)
+            targets = [target]
+            self.target = target.name
+        self.template = template.name
+        extra = []
+        if self.templates:
+            extra = [o for o in templates_in(self.templates, targets[0] if len(targets) == 1 else None)
+                     if o is not template and o not in targets]
+        return template, targets, extra
+
+    # ------------------------------------------------------------------ in the window
 
     def invoke(self, context, event):
         """From the panel's button or the menu: the registration runs on a worker thread while
@@ -297,34 +372,67 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             copy_options(settings, self)
         if context.window is None or bpy.app.background or _running["job"] is not None:
             return self.execute(context)
-        t0 = time.perf_counter()
         try:
-            template, target, extra = self._objects(context)
-            inputs = gather_inputs(context, template, target, extra)
+            template, targets, extra = self._objects(context)
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
-        options, combine, both = to_options(self), self.combine.lower(), self.both_feet
-        job = Job(lambda progress: compute_prediction(inputs, options, progress, combine, both),
-                  stage="checking the scan")      # what the core does before its first report
-        self._job, self._inputs, self._t0 = job, inputs, t0
-        _running.update(job=job, target=target.name)
+        self._queue = [t.name for t in targets]
+        self._n, self._written, self._failed = len(targets), [], []
+        self._extra = [o.name for o in extra]
+        self._t0 = time.perf_counter()
+        self._job = None
+        if not self._start_next(context):
+            return self._end(context)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.1, window=context.window)
         wm.modal_handler_add(self)
         self._show_progress(context)
         return {'RUNNING_MODAL'}
 
+    def _start_next(self, context) -> bool:
+        """Start the next scan's registration on the worker; False when none is left. A scan
+        the scene cannot give (empty, gone) is reported and skipped."""
+        while self._queue:
+            name = self._queue.pop(0)
+            try:
+                template = bpy.data.objects.get(self.template)
+                target = bpy.data.objects.get(name)
+                if template is None or target is None:
+                    raise UserError(f"'{self.template if template is None else name}' went while "
+                                    "the landmarks were computed")
+                extra = [bpy.data.objects[n] for n in self._extra if n in bpy.data.objects]
+                inputs = gather_inputs(context, template, target, extra)
+            except UserError as e:
+                self._failed.append((name, str(e)))
+                continue
+            options, combine, both = to_options(self), self.combine.lower(), self.both_feet
+            self._job = Job(lambda progress: compute_prediction(inputs, options, progress, combine, both),
+                            stage="checking the scan")      # what the core does before its first report
+            self._inputs, self._current, self._scan_t0 = inputs, name, time.perf_counter()
+            _running.update(job=self._job, target=name,
+                            label=f"scan {self._n - len(self._queue)} of {self._n}" if self._n > 1 else "")
+            return True
+        self._job = None
+        return False
+
     def modal(self, context, event):
         job = self._job
         if event.type == 'ESC' and event.value == 'PRESS':
             job.cancel()
+            self._queue.clear()
             self._stop(context)
-            self.report({'INFO'}, "Prediction cancelled; nothing was changed")
-            return {'CANCELLED'}
+            self.report({'INFO'}, "Prediction cancelled; " + (
+                f"kept the {len(self._written)} scan(s) done before" if self._written
+                else "nothing was changed"))
+            return self._end(context, cancelled=True)
         if event.type == 'TIMER' and job.done:
+            self._take(context, job)
+            if self._start_next(context):
+                self._show_progress(context)
+                return {'RUNNING_MODAL'}
             self._stop(context)
-            return self._finish(context, job)
+            return self._end(context)
         if event.type == 'TIMER':
             self._show_progress(context)
         if event.type.startswith("TIMER") or event.type in _NAVIGATION or event.value == 'NOTHING':
@@ -335,13 +443,43 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
 
     def cancel(self, context):
         """Blender ends the operator itself (a file loaded, the window closed)."""
-        self._job.cancel()
+        if self._job is not None:
+            self._job.cancel()
         self._stop(context)
+
+    def _take(self, context, job):
+        """Write a finished scan's result (main thread), or note why it has none."""
+        name = self._current
+        if isinstance(job.error, UserError):
+            self._failed.append((name, str(job.error)))
+            return
+        if job.error is not None:
+            print(job.details, file=sys.stderr)
+            self._failed.append((name, f"footlandmarks stopped on an internal error "
+                                       f"({type(job.error).__name__}: {job.error}); the traceback is "
+                                       "in the system console"))
+            return
+        target = bpy.data.objects.get(name)
+        if target is None or target.type != 'MESH':
+            self._failed.append((name, f"the scan '{name}' went while its landmarks were "
+                                       "computed; nothing was written"))
+            return
+        made = write_prediction(context, target, self._inputs, job.value, write_other_foot=True,
+                                replace=self.replace)
+        self._written.append((target, made, time.perf_counter() - self._scan_t0))
+
+    def _end(self, context, cancelled=False):
+        """Report what was made; FINISHED when anything was (one undo step for all of it)."""
+        self._report_all(context, self._written, self._failed, time.perf_counter() - self._t0)
+        return {'FINISHED'} if self._written else {'CANCELLED'}
 
     def _show_progress(self, context):
         job = self._job
-        text = (f"Predicting landmarks on '{self.target}': {job.stage} {100 * job.fraction:.0f} %"
-                f"   (Esc: cancel)")
+        if job is None:
+            return
+        label = _running.get("label")
+        text = (f"Predicting landmarks on '{self._current}'{' (' + label + ')' if label else ''}: "
+                f"{job.stage} {100 * job.fraction:.0f} %   (Esc: cancel)")
         if context.workspace is not None:
             context.workspace.status_text_set(text)
         for area in context.window.screen.areas:      # the panel's progress bar
@@ -350,62 +488,55 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
 
     def _stop(self, context):
         context.window_manager.event_timer_remove(self._timer)
-        _running.update(job=None, target=None)
+        _running.update(job=None, target=None, label="")
         if context.workspace is not None:
             context.workspace.status_text_set(None)
         for area in context.window.screen.areas:
             if area.type == 'VIEW_3D':
                 area.tag_redraw()
 
-    def _finish(self, context, job):
-        if isinstance(job.error, UserError):
-            self.report({'ERROR'}, str(job.error))
-            return {'CANCELLED'}
-        if job.error is not None:
-            print(job.details, file=sys.stderr)
-            self.report({'ERROR'}, f"footlandmarks stopped on an internal error "
-                                   f"({type(job.error).__name__}: {job.error}); the traceback is "
-                                   "in the system console")
-            return {'CANCELLED'}
-        target = bpy.data.objects.get(self.target)
-        if target is None or target.type != 'MESH':
-            self.report({'ERROR'}, f"the scan '{self.target}' went while its landmarks were "
-                                   "computed; nothing was written")
-            return {'CANCELLED'}
-        made = write_prediction(context, target, self._inputs, job.value, write_other_foot=True,
-                                replace=self.replace)
-        self._report_made(context, made, target, time.perf_counter() - self._t0)
-        return {'FINISHED'}
-
-    def _objects(self, context):
-        template, target = resolve_objects(context, self.template, self.target)
-        # kept on the operator, so Adjust Last Operation and Repeat run on these two
-        # objects even where the panel's pickers or the selection say otherwise by then
-        self.template, self.target = template.name, target.name
-        extra = []
-        if self.templates:
-            extra = [o for o in templates_in(self.templates, target) if o is not template]
-        return template, target, extra
+    # ------------------------------------------------------------------ at once
 
     def execute(self, context):
         """Scripts, Adjust Last Operation, background mode: the whole prediction at once."""
         t0 = time.perf_counter()
         wm = context.window_manager
+        written, failed = [], []
         wm.progress_begin(0, 100)
         try:
-            template, target, extra = self._objects(context)
-            made = run_prediction(context, template, target, to_options(self),
-                                  progress=lambda f, stage: wm.progress_update(int(100 * f)),
-                                  extra_templates=extra, combine=self.combine.lower(),
-                                  both_feet=self.both_feet, write_other_foot=True,
-                                  replace=self.replace)
+            template, targets, extra = self._objects(context)
+            for i, target in enumerate(targets):
+                t1 = time.perf_counter()
+                try:
+                    made = run_prediction(
+                        context, template, target, to_options(self),
+                        progress=lambda f, stage: wm.progress_update(int(100 * (i + f) / len(targets))),
+                        extra_templates=extra, combine=self.combine.lower(),
+                        both_feet=self.both_feet, write_other_foot=True, replace=self.replace)
+                except UserError as e:
+                    failed.append((target.name, str(e)))
+                    continue
+                written.append((target, made, time.perf_counter() - t1))
         except UserError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         finally:
             wm.progress_end()
-        self._report_made(context, made, target, time.perf_counter() - t0)
-        return {'FINISHED'}
+        self._report_all(context, written, failed, time.perf_counter() - t0)
+        return {'FINISHED'} if written else {'CANCELLED'}
+
+    def _report_all(self, context, written, failed, seconds):
+        # one scan: its failure is an ERROR (a script gets the RuntimeError); of several, the
+        # others were still written, so each failure is a WARNING unless all failed
+        several = len(written) + len(failed) > 1
+        for name, why in failed:
+            self.report({'WARNING'} if several and written else {'ERROR'},
+                        f"'{name}': {why}" if several else why)
+        for target, made, t in written:
+            self._report_made(context, made, target, t)
+        if several and written:
+            self.report({'INFO'}, f"Predicted landmarks on {len(written)} of "
+                                  f"{len(written) + len(failed)} scans in {seconds:.1f} s")
 
     def _report_made(self, context, made, target, seconds):
         r, other = made["result"], made["other_foot"]
@@ -436,12 +567,13 @@ _NAVIGATION |= {f"NUMPAD_{k}" for k in (*"0123456789", "PERIOD", "PLUS", "MINUS"
 
 # the prediction running in the window, for the panel (one at a time: the modal operator
 # holds the window's input until it ends)
-_running = {"job": None, "target": None}
+_running = {"job": None, "target": None, "label": ""}
 
 
 def running_job():
-    """(job, scan name) of the prediction running in the window, or (None, None)."""
-    return _running["job"], _running["target"]
+    """(job, scan name, "scan i of n" or "") of the prediction running in the window, or
+    (None, None, "")."""
+    return _running["job"], _running["target"], _running["label"]
 
 
 class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):
@@ -592,7 +724,7 @@ class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
         return {'FINISHED'}
 
 
-classes = (FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_add_landmark,
+classes = (FOOTLM_PG_scan_name, FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_add_landmark,
            FOOTLM_OT_export_landmarks)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -3,7 +3,7 @@
 import bpy
 
 from . import convert
-from .operators import running_job
+from .operators import running_job, selected_scans
 from .props import copy_options, draw_options
 
 
@@ -31,8 +31,10 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
             col.prop(s, "combine")
         draw_options(top.box(), s)
         if job is not None:          # Predict pressed: its progress until it is in
+            label = running_job()[2]
             col = layout.column()
-            col.progress(factor=job.fraction, type='BAR', text=f"{job.stage} {100 * job.fraction:.0f} %")
+            col.progress(factor=job.fraction, type='BAR',
+                         text=f"{label + ': ' if label else ''}{job.stage} {100 * job.fraction:.0f} %")
             col.label(text="Esc to cancel", icon='TIME')        # the scan: in the status bar
             return
         row = layout.row()
@@ -41,6 +43,14 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
         op = row.operator("footlandmarks.predict", icon='EMPTY_AXIS')
         if s.template is not None and s.target is not None:
             op.template, op.target = s.template.name, s.target.name
+            op.templates = s.templates.name if s.templates is not None else ""
+            copy_options(s, op)
+        # several scans selected besides the template: all of them, one after another
+        scans = selected_scans(context, s.template) if s.template is not None else []
+        if len(scans) > 1:
+            op = layout.operator("footlandmarks.predict", icon='EMPTY_AXIS',
+                                 text=f"Predict on {len(scans)} Selected Scans")
+            op.template, op.selected_scans = s.template.name, True
             op.templates = s.templates.name if s.templates is not None else ""
             copy_options(s, op)
 

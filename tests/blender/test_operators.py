@@ -559,3 +559,48 @@ def test_annotating_a_second_template_offers_the_first_ones_names(addon):
     bpy.types.FOOTLM_PT_landmarks.draw(panel, bpy.context)
     assert any(c[0] == "prop" and c[1][1] == "landmark_name" for c in panel.layout.calls)
     assert any(c[0] == "operator" and c[1][0] == "footlandmarks.add_landmark" for c in panel.layout.calls)
+
+
+def test_predict_on_the_selected_scans_one_after_another(scene_with_find, standard_dir):
+    """Several scans selected besides the template (the template active, as selected last):
+    each gets its own landmarks; one that cannot be registered is reported and skipped, the
+    others are kept; what earlier predictions made is never taken for a scan."""
+    tmpl, scan, truth = scene_with_find
+    m, truth2 = load_case(standard_dir, "case_004")
+    scan2 = make_object("scan_004", m.vertices, m.faces)
+    broken = make_object("broken_scan", np.zeros((0, 3)))
+    bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, **FAST)   # a fit copy
+    fit = next(o for o in bpy.data.objects if o.get("footlandmarks_template"))
+    fit_name = fit.name
+    before = {o.name: mesh_bytes(o) for o in (tmpl, scan, scan2)}
+    bpy.context.scene.footlandmarks.template = None
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o in (scan, scan2, broken, fit, tmpl))
+    bpy.context.view_layer.objects.active = tmpl
+    panel = type("P", (), {"layout": _Recorder()})()
+    bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
+    assert not [c for c in panel.layout.calls if "Selected Scans" in c[2].get("text", "")]  # no template picked
+    bpy.context.scene.footlandmarks.template = tmpl
+    bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
+    assert [c[2]["text"] for c in panel.layout.calls if "Selected Scans" in c[2].get("text", "")] == [
+        "Predict on 3 Selected Scans"]                       # scans 004, 007 and the broken one
+    bpy.context.scene.footlandmarks.template = None          # the active mesh is the template
+    assert bpy.ops.footlandmarks.predict(selected_scans=True, **FAST) == {'FINISHED'}
+    for ob, t in ((scan, truth), (scan2, truth2)):
+        pred = predicted_empties(ob)
+        assert set(pred) == set(t["landmarks"])
+        err = np.mean([np.linalg.norm(pred[n] - np.array(p)) for n, p in t["landmarks"].items()]) * 1000
+        assert err < 8.0, (ob.name, err)
+    assert not broken.children
+    assert not [c for c in bpy.data.collections if c.name.startswith(f"Landmarks {fit_name}")]
+    assert {o.name: mesh_bytes(o) for o in (tmpl, scan, scan2)} == before
+    assert len([c for c in bpy.data.collections if c.name.startswith("Landmarks scan_007")]) == 1  # replaced
+    # all of them failing is an error, as one scan failing is
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o in (broken, tmpl))
+    with pytest.raises(RuntimeError, match="broken_scan.*empty"):
+        bpy.ops.footlandmarks.predict(selected_scans=True, **FAST)
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o == tmpl)
+    with pytest.raises(RuntimeError, match="no scans selected"):
+        bpy.ops.footlandmarks.predict(selected_scans=True, **FAST)

@@ -38,11 +38,13 @@ def session(linux_zip, standard_dir, tmp_path_factory):
     out = os.environ.get("FOOTLM_UI_SHOTS") or str(tmp / "out")
     src = os.path.join(standard_dir, "source")
     case = os.path.join(standard_dir, "cases", "case_004")          # a mesh case
+    case2 = os.path.join(standard_dir, "cases", "case_011")         # and another, for Selected Scans
     p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1600x1400x24", blender_binary(),
                         "--enable-event-simulate",     # the session's key presses are the only input
                         "--python", os.path.join(REPO, "tests", "blender", "ui_session.py"),
                         "--", os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
-                        case + ".ply", out], capture_output=True, text=True, env=env, cwd=str(tmp),
+                        case + ".ply", out, case2 + ".ply"], capture_output=True, text=True, env=env,
+                       cwd=str(tmp),
                        timeout=600)
     log = p.stdout + p.stderr
     report_path = os.path.join(out, "report.json")
@@ -51,6 +53,8 @@ def session(linux_zip, standard_dir, tmp_path_factory):
         report = json.load(f)
     with open(case + ".json") as f:
         truth = json.load(f)["landmarks"]
+    with open(case2 + ".json") as f:
+        report["truth2"] = json.load(f)["landmarks"]
     return p.returncode, report, log, truth
 
 
@@ -92,8 +96,8 @@ def test_the_window_stays_live_and_shows_progress_while_predict_runs(session):
     shown = report["progress_shown"]
     first_run = shown[:next((i for i in range(1, len(shown)) if shown[i][0] < shown[i - 1][0]), len(shown))]
     assert len(first_run) >= 3, shown
-    assert [f for f, _ in first_run] == sorted(f for f, _ in first_run)
-    assert {"rigid alignment", "non-rigid fit"} & {s for _, s in first_run}, first_run
+    assert [p[0] for p in first_run] == sorted(p[0] for p in first_run)
+    assert {"rigid alignment", "non-rigid fit"} & {p[1] for p in first_run}, first_run
 
 
 def test_esc_cancels_a_running_prediction_and_changes_nothing(session):
@@ -164,3 +168,25 @@ def test_add_landmark_at_cursor_annotates_the_template(session):
     _, report, _, _ = session
     assert report["add_landmark"] == ["FINISHED"] and report["template_empties_after_add"] == 13
     assert report["added_landmark_off_vertex_mm"] < 1.0, report["added_landmark_off_vertex_mm"]
+
+
+def _error_mm(got, truth):
+    return np.mean([np.linalg.norm(np.subtract(got[n], truth[n])) for n in NAMES]) * 1000
+
+
+def test_predict_on_selected_scans_runs_each_and_esc_keeps_the_ones_done(session):
+    """Two scans and the template selected, Predict on 2 Selected Scans: one after the other
+    ("scan 1 of 2", "scan 2 of 2" in the panel), each with its own landmarks. Pressed again
+    and Esc during the second: the first scan's new prediction is kept, the second keeps its
+    earlier one."""
+    _, report, _, truth = session
+    first, second = report["scan"], report["scan2"]
+    assert report["predict_selected"] == ["RUNNING_MODAL"]
+    assert report["labels_seen"] == ["scan 1 of 2", "scan 2 of 2"]
+    got = report["selected_landmarks"]
+    assert _error_mm(got[first], truth) < 8.0 and _error_mm(got[second], report["truth2"]) < 8.0
+    assert report["predict_selected_again"] == ["RUNNING_MODAL"]
+    assert not report["running_after_second_esc"]
+    before, after = report["fit_seconds_after_selected"], report["fit_seconds_after_second_esc"]
+    assert after[first] != before[first] and after[second] == before[second], (before, after)
+    assert report["landmarks_after_second_esc"][second] == got[second]

@@ -1,7 +1,7 @@
 """A designer's session in a Blender *with a window*, driven by timers (run by
 test_panel_in_window.py under a virtual X display; not a pytest module):
 
-    blender --enable-event-simulate --python tests/blender/ui_session.py -- TEMPLATE.ply LANDMARKS.json SCAN.ply OUT_DIR
+    blender --enable-event-simulate --python tests/blender/ui_session.py -- TEMPLATE.ply LANDMARKS.json SCAN.ply OUT_DIR SCAN2.ply
 
 It uses the installed extension (the caller installed the zip into this Blender's
 user folder) the way a user does: File > Import of a template and a scan, the
@@ -27,7 +27,7 @@ import bpy
 faulthandler.enable()     # a crash in the window prints where the Python side was
 
 ARGS = sys.argv[sys.argv.index("--") + 1:]
-TEMPLATE, LANDMARKS, SCAN, OUT = ARGS[:4]
+TEMPLATE, LANDMARKS, SCAN, OUT, SCAN2 = ARGS[:5]
 MOD = next((m for m in bpy.context.preferences.addons.keys() if m.endswith(".footlandmarks")), None)
 report = {"addon": MOD, "steps": [], "draws": {}, "shots": [], "draws_while_running": {},
           "progress_shown": []}
@@ -61,7 +61,7 @@ def count_draws():
 
     def show_progress(self, context):      # what the status bar is told while Predict runs
         job = self._job
-        report["progress_shown"].append([job.fraction, job.stage])
+        report["progress_shown"].append([job.fraction, job.stage, ops.running_job()[2]])
         shown(self, context)
     ops.FOOTLM_OT_predict._show_progress = show_progress
 
@@ -98,17 +98,24 @@ def fit_iterations():
 
 
 def fit_seconds():
-    """footlandmarks_seconds of every fitted copy: a new run's copy, even under the old one's
-    name (Replace Previous), has its own."""
-    return [o.get("footlandmarks_seconds") for o in bpy.data.objects if o.get("footlandmarks_target")]
+    """{scan: footlandmarks_seconds of its fitted copy}: a new run's copy, even under the old
+    one's name (Replace Previous), has its own."""
+    return {o["footlandmarks_target"]: o.get("footlandmarks_seconds") for o in bpy.data.objects
+            if o.get("footlandmarks_target")}
 
 
-def press_predict():
+def press_predict(**props):
     """What the panel's button does: the operator invoked from the sidebar region, with an
     undo step (True: a button pushes one, a script's call does not by default)."""
     win, area, region = view3d()
     with bpy.context.temp_override(window=win, area=area, region=region):
-        return sorted(bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True))
+        return sorted(bpy.ops.footlandmarks.predict('INVOKE_DEFAULT', True, **props))
+
+
+def landmarks_made(scan_name):
+    """{landmark id: position} of the predicted Empties on a scan."""
+    return {e["landmark_id"]: list(e.matrix_world.translation) for e in bpy.data.objects[scan_name].children
+            if "distance_to_scan" in e.keys()}
 
 
 def press(type, x, y, **mods):
@@ -383,6 +390,58 @@ def step_add_landmark_shot():
     shot("5_landmark_added.png")
 
 
+def step_import_second_scan():
+    """A second scan; both scans and the template selected (the template last), as a user
+    does before Predict on 2 Selected Scans."""
+    win, area, _ = view3d()
+    with bpy.context.temp_override(window=win, area=area):
+        bpy.ops.wm.ply_import('EXEC_DEFAULT', True, filepath=SCAN2)
+    report["scan2"] = bpy.context.selected_objects[0].name
+    names = (report["template"], report["scan"], report["scan2"])
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o.name in names)
+    bpy.context.view_layer.objects.active = bpy.data.objects[report["template"]]
+    with bpy.context.temp_override(window=win, area=area):
+        bpy.ops.ed.undo_push(message="Select")
+    report["draws_before_selected"] = dict(report["draws"])
+    return 1.0
+
+
+def step_predict_selected():
+    report["predict_selected"] = press_predict(selected_scans=True)
+
+
+def step_after_predict_selected():
+    report["labels_seen"] = sorted({p[2] for p in report["progress_shown"] if p[2]})
+    report["selected_landmarks"] = {n: landmarks_made(n) for n in (report["scan"], report["scan2"])}
+    report["fit_seconds_after_selected"] = fit_seconds()
+
+
+def step_predict_selected_then_esc():
+    """Predict on both again, and Esc once the second scan has started: the first scan's new
+    landmarks stay, the second keeps its earlier ones."""
+    report["predict_selected_again"] = press_predict(selected_scans=True)
+
+
+def step_esc_on_the_second_scan():
+    waited = report.setdefault("waited", {})
+    waited["second"] = waited.get("second", 0.0) + 0.05
+    label = sys.modules[MOD + ".operators"].running_job()[2]
+    if label != "scan 2 of 2":
+        if waited["second"] > 60 or not running():
+            raise RuntimeError(f"the second scan never started (label {label!r})")
+        STEPS.insert(0, step_esc_on_the_second_scan)
+        return 0.05
+    key('ESC')
+    return 2.0
+
+
+def step_after_esc_on_the_second_scan():
+    report["running_after_second_esc"] = running()
+    report["fit_seconds_after_second_esc"] = fit_seconds()
+    report["landmarks_after_second_esc"] = {n: landmarks_made(n) for n in (report["scan"], report["scan2"])}
+
+
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
          step_while_predicting_shot, wait_for_prediction("predict"), step_after_predict,
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
@@ -392,7 +451,10 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_cancel_predict, step_after_cancel, step_after_cancel_settled,
          step_predict_again, wait_for_prediction("predict_again"), step_after_predict_again,
          step_export_with_the_file_browser, step_export_confirm, step_after_export,
-         step_add_landmark_at_cursor, step_add_landmark_shot]
+         step_add_landmark_at_cursor, step_add_landmark_shot,
+         step_import_second_scan, step_predict_selected, wait_for_prediction("selected"),
+         step_after_predict_selected, step_predict_selected_then_esc, step_esc_on_the_second_scan,
+         step_after_esc_on_the_second_scan]
 
 
 def run_next():
