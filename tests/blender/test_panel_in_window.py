@@ -185,6 +185,11 @@ def test_predict_on_selected_scans_runs_each_and_esc_keeps_the_ones_done(session
     assert report["labels_seen"] == ["scan 1 of 2", "scan 2 of 2"]
     got = report["selected_landmarks"]
     assert _error_mm(got[first], truth) < 8.0 and _error_mm(got[second], report["truth2"]) < 8.0
+    # one Ctrl+Z takes the whole run back (the first scan's earlier prediction returns, the
+    # second has none), Ctrl+Shift+Z brings it back
+    assert report["fit_seconds_after_undo_selected"] == report["fit_seconds_before_selected"]
+    assert report["scan2_children_after_undo_selected"] == 0
+    assert report["fit_seconds_after_redo_selected"] == report["fit_seconds_after_selected"]
     assert report["predict_selected_again"] == ["RUNNING_MODAL"]
     assert not report["running_after_second_esc"]
     before, after = report["fit_seconds_after_selected"], report["fit_seconds_after_second_esc"]

@@ -397,6 +397,7 @@ def step_import_second_scan():
     with bpy.context.temp_override(window=win, area=area):
         bpy.ops.wm.ply_import('EXEC_DEFAULT', True, filepath=SCAN2)
     report["scan2"] = bpy.context.selected_objects[0].name
+    report["fit_seconds_before_selected"] = fit_seconds()
     names = (report["template"], report["scan"], report["scan2"])
     for o in bpy.context.view_layer.objects:
         o.select_set(o.name in names)
@@ -415,6 +416,20 @@ def step_after_predict_selected():
     report["labels_seen"] = sorted({p[2] for p in report["progress_shown"] if p[2]})
     report["selected_landmarks"] = {n: landmarks_made(n) for n in (report["scan"], report["scan2"])}
     report["fit_seconds_after_selected"] = fit_seconds()
+
+
+def step_undo_selected():
+    key('Z', ctrl=True)                          # one Ctrl+Z: the whole run
+
+
+def step_after_undo_selected():
+    report["fit_seconds_after_undo_selected"] = fit_seconds()
+    report["scan2_children_after_undo_selected"] = len(bpy.data.objects[report["scan2"]].children)
+    key('Z', ctrl=True, shift=True)
+
+
+def step_after_redo_selected():
+    report["fit_seconds_after_redo_selected"] = fit_seconds()
 
 
 def step_predict_selected_then_esc():
@@ -453,7 +468,8 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_export_with_the_file_browser, step_export_confirm, step_after_export,
          step_add_landmark_at_cursor, step_add_landmark_shot,
          step_import_second_scan, step_predict_selected, wait_for_prediction("selected"),
-         step_after_predict_selected, step_predict_selected_then_esc, step_esc_on_the_second_scan,
+         step_after_predict_selected, step_undo_selected, step_after_undo_selected,
+         step_after_redo_selected, step_predict_selected_then_esc, step_esc_on_the_second_scan,
          step_after_esc_on_the_second_scan]
 
 
