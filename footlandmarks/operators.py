@@ -425,7 +425,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             self.report({'INFO'}, "Prediction cancelled; " + (
                 f"kept the {len(self._written)} scan(s) done before" if self._written
                 else "nothing was changed"))
-            return self._end(context, cancelled=True)
+            return self._end(context)
         if event.type == 'TIMER' and job.done:
             self._take(context, job)
             if self._start_next(context):
@@ -468,7 +468,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                                 replace=self.replace)
         self._written.append((target, made, time.perf_counter() - self._scan_t0))
 
-    def _end(self, context, cancelled=False):
+    def _end(self, context):
         """Report what was made; FINISHED when anything was (one undo step for all of it)."""
         self._report_all(context, self._written, self._failed, time.perf_counter() - self._t0)
         return {'FINISHED'} if self._written else {'CANCELLED'}
@@ -487,11 +487,12 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                 area.tag_redraw()
 
     def _stop(self, context):
-        context.window_manager.event_timer_remove(self._timer)
         _running.update(job=None, target=None, label="")
+        context.window_manager.event_timer_remove(self._timer)
+        # from cancel() (a file being loaded) the window or workspace may be gone already
         if context.workspace is not None:
             context.workspace.status_text_set(None)
-        for area in context.window.screen.areas:
+        for area in (context.window.screen.areas if context.window is not None else ()):
             if area.type == 'VIEW_3D':
                 area.tag_redraw()
 

@@ -10,6 +10,7 @@ screenshots (xwd) for a person to look at.
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -39,14 +40,20 @@ def session(linux_zip, standard_dir, tmp_path_factory):
     src = os.path.join(standard_dir, "source")
     case = os.path.join(standard_dir, "cases", "case_004")          # a mesh case
     case2 = os.path.join(standard_dir, "cases", "case_011")         # and another, for Selected Scans
-    p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1600x1400x24", blender_binary(),
-                        "--enable-event-simulate",     # the session's key presses are the only input
-                        "--python", os.path.join(REPO, "tests", "blender", "ui_session.py"),
-                        "--", os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
-                        case + ".ply", out, case2 + ".ply"], capture_output=True, text=True, env=env,
-                       cwd=str(tmp),
-                       timeout=600)
-    log = p.stdout + p.stderr
+    # its own process group: a session that hangs is killed whole (xvfb-run, Xvfb and
+    # Blender), not left spinning behind the test run
+    p = subprocess.Popen(["xvfb-run", "-a", "-s", "-screen 0 1600x1400x24", blender_binary(),
+                          "--enable-event-simulate",     # the session's key presses are the only input
+                          "--python", os.path.join(REPO, "tests", "blender", "ui_session.py"),
+                          "--", os.path.join(src, "template_2k.ply"), os.path.join(src, "template_landmarks.json"),
+                          case + ".ply", out, case2 + ".ply"], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, env=env, cwd=str(tmp), start_new_session=True)
+    try:
+        log, _ = p.communicate(timeout=300)          # about a minute when it works
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        log, _ = p.communicate()
+        pytest.fail(f"the window session hung (killed after 300 s):\n{log[-4000:]}")
     report_path = os.path.join(out, "report.json")
     assert os.path.exists(report_path), f"exit {p.returncode}, no report:\n{log[-4000:]}"
     with open(report_path) as f:
@@ -195,3 +202,10 @@ def test_predict_on_selected_scans_runs_each_and_esc_keeps_the_ones_done(session
     before, after = report["fit_seconds_after_selected"], report["fit_seconds_after_second_esc"]
     assert after[first] != before[first] and after[second] == before[second], (before, after)
     assert report["landmarks_after_second_esc"][second] == got[second]
+
+
+def test_a_new_file_while_predict_runs_ends_it_cleanly(session):
+    _, report, _, _ = session
+    assert report["predict_before_new_file"] == ["RUNNING_MODAL"] and report["running_before_new_file"]
+    assert report["read_homefile"] == ["FINISHED"]
+    assert not report["running_after_new_file"] and report["objects_after_new_file"] == []

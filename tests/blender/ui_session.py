@@ -457,6 +457,32 @@ def step_after_esc_on_the_second_scan():
     report["landmarks_after_second_esc"] = {n: landmarks_made(n) for n in (report["scan"], report["scan2"])}
 
 
+def step_open_another_file_while_predicting():
+    """File > New while a prediction runs: Blender ends the operator itself (its cancel());
+    nothing may be left running or arrive in the new file."""
+    report["predict_before_new_file"] = press_predict(selected_scans=True)
+    return 0.3
+
+
+def step_new_file():
+    report["running_before_new_file"] = running()
+    @bpy.app.handlers.persistent
+    def go_on(*_):
+        # a file load drops the session's timer (a persistent timer instead crashed Blender
+        # 4.3 in the file browser's execute): start it again in the new file
+        bpy.app.timers.register(run_next, first_interval=3.0)
+    bpy.app.handlers.load_post.append(go_on)
+    win = view3d()[0]
+    with bpy.context.temp_override(window=win):
+        report["read_homefile"] = sorted(bpy.ops.wm.read_homefile('EXEC_DEFAULT', use_empty=True))
+    return 3.0
+
+
+def step_after_new_file():
+    report["running_after_new_file"] = running()
+    report["objects_after_new_file"] = sorted(o.name for o in bpy.data.objects)
+
+
 STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict_shot, step_predict,
          step_while_predicting_shot, wait_for_prediction("predict"), step_after_predict,
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
@@ -470,7 +496,8 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_import_second_scan, step_predict_selected, wait_for_prediction("selected"),
          step_after_predict_selected, step_undo_selected, step_after_undo_selected,
          step_after_redo_selected, step_predict_selected_then_esc, step_esc_on_the_second_scan,
-         step_after_esc_on_the_second_scan]
+         step_after_esc_on_the_second_scan,
+         step_open_another_file_while_predicting, step_new_file, step_after_new_file]
 
 
 def run_next():
