@@ -676,6 +676,29 @@ class FOOTLM_OT_add_landmark(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class FOOTLM_OT_select_landmark(bpy.types.Operator):
+    """Select this landmark's Empty (alone) and make it active"""
+
+    bl_idname = "footlandmarks.select_landmark"
+    bl_label = "Select Landmark"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    empty: StringProperty(name="Empty", default="", options={'SKIP_SAVE'})
+
+    def execute(self, context):
+        e = bpy.data.objects.get(self.empty)
+        if e is None or e.name not in context.view_layer.objects:
+            self.report({'ERROR'}, f"no landmark Empty '{self.empty}' in this view layer")
+            return {'CANCELLED'}
+        if not e.visible_get():
+            self.report({'WARNING'}, f"'{e.name}' is hidden; unhide it to see or move it")
+        for o in context.selected_objects:
+            o.select_set(False)
+        e.select_set(True)
+        context.view_layer.objects.active = e
+        return {'FINISHED'}
+
+
 class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
     """Write the active object's landmarks (world coordinates) to JSON or CSV"""
 
@@ -726,6 +749,7 @@ class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
 
 
 classes = (FOOTLM_PG_scan_name, FOOTLM_OT_predict, FOOTLM_OT_import_landmarks, FOOTLM_OT_add_landmark,
+           FOOTLM_OT_select_landmark,
            FOOTLM_OT_export_landmarks)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

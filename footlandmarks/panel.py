@@ -90,7 +90,10 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
                 heading = group(e)
                 col.label(text=heading, icon='OUTLINER_COLLECTION')
             row = col.row()
-            row.label(text=convert.landmark_name(e), icon='LAYER_ACTIVE' if e == active else 'EMPTY_DATA')
+            # a click on the name selects the Empty (then G moves it, numpad . frames it)
+            op = row.operator("footlandmarks.select_landmark", text=convert.landmark_name(e),
+                              icon='LAYER_ACTIVE' if e == active else 'EMPTY_DATA', emboss=False)
+            op.empty = e.name
             d = e.get("distance_to_scan")
             if d is not None:
                 # unseen: the scan has no surface there, so the landmark is extrapolated

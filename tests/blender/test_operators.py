@@ -297,11 +297,18 @@ def test_panels_draw_without_errors(scene_with_find):
     for cls in (bpy.types.FOOTLM_PT_landmarks, bpy.types.FOOTLM_PT_measurements):
         panel = type("P", (), {"layout": _Recorder()})()
         cls.draw(panel, bpy.context)
-        drawn[cls.__name__] = [c for c in panel.layout.calls if c[0] == "label"]
+        drawn[cls.__name__] = [c for c in panel.layout.calls if c[0] in ("label", "operator")]
     labels = drawn["FOOTLM_PT_landmarks"]
     assert labels[0][2]["text"] == scan.name
     names = [c[2]["text"] for c in labels if c[2].get("icon") in ('EMPTY_DATA', 'LAYER_ACTIVE')]
     assert len(names) == 12 and [c[2]["text"] for c in labels if c[2].get("icon") == 'LAYER_ACTIVE'] == ["heel"]
+    assert all(c[1][0] == "footlandmarks.select_landmark" for c in labels if c[2].get("icon") == 'EMPTY_DATA')
+    # a click on a name in that list selects that Empty alone
+    toe = next(e for e in scan.children if e.get("landmark_id") == "toe2_tip")
+    assert bpy.ops.footlandmarks.select_landmark(empty=toe.name) == {'FINISHED'}
+    assert bpy.context.view_layer.objects.active == toe and list(bpy.context.selected_objects) == [toe]
+    with pytest.raises(RuntimeError, match="no landmark Empty 'gone'"):
+        bpy.ops.footlandmarks.select_landmark(empty="gone")
     assert any("foot length" == c[2].get("text") for c in drawn["FOOTLM_PT_measurements"])
 
 

@@ -120,7 +120,9 @@ def test_esc_cancels_a_running_prediction_and_changes_nothing(session):
 
 def test_undo_takes_the_prediction_back_and_redo_restores_it(session):
     _, report, _, _ = session
-    # Ctrl+Z: back to the template, its Empties and the scan, nothing else
+    # the first Ctrl+Z takes back the landmark's selection (its own undo step), the next the
+    # prediction: back to the template, its Empties and the scan, nothing else
+    assert report["collections_after_undo_select"] == report["collections_after_predict"]
     assert report["collections_after_undo"] == ["Collection"]
     assert report["objects_after_undo"] == sorted(
         [report["template"], report["scan"], *report["template_empty_names"]])
@@ -142,6 +144,7 @@ def test_adjust_last_operation_reruns_predict_in_place(session):
 
 def test_selecting_a_landmark_redraws_its_scans_landmarks(session):
     _, report, _, _ = session
+    assert report["select_landmark"] == ["FINISHED"] and report["active_after_select"].startswith("heel")
     before, after = report["draws_before_select"], report["draws_after_select"]
     assert after["FOOTLM_PT_landmarks"] > before["FOOTLM_PT_landmarks"]
 

@@ -236,8 +236,13 @@ def step_after_predict_shot():
     shot("2_after_predict.png")
 
 
+def step_undo_select():
+    key('Z', ctrl=True)                          # Ctrl+Z: the landmark's selection (an undo step, as in Blender)
+
+
 def step_undo():
-    key('Z', ctrl=True)                          # Ctrl+Z
+    report["collections_after_undo_select"] = collection_names()
+    key('Z', ctrl=True)                          # Ctrl+Z: the prediction
 
 
 def step_after_undo():
@@ -290,10 +295,12 @@ def step_select_landmark():
     """A click on a predicted landmark: the sub-panels keep showing its scan's."""
     scan = bpy.data.objects[report["scan"]]
     heel = next(e for e in scan.children if e.get("landmark_id") == "heel")
-    for o in bpy.context.selected_objects:
-        o.select_set(False)
-    heel.select_set(True)
-    bpy.context.view_layer.objects.active = heel
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        # what a click on "heel" in the Landmarks sub-panel runs
+        report["select_landmark"] = sorted(bpy.ops.footlandmarks.select_landmark(
+            'INVOKE_DEFAULT', True, empty=heel.name))
+    report["active_after_select"] = bpy.context.view_layer.objects.active.name
     report["draws_before_select"] = dict(report["draws"])
     return 1.0
 
@@ -488,7 +495,7 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_settle, step_settle, step_settle, step_after_predict_shot, step_open_adjust_panel, step_settle,
          step_adjust_panel_shot, step_adjust_last_operation, step_select_landmark,
          step_landmark_shot,
-         step_undo, step_after_undo, step_after_redo,
+         step_undo_select, step_undo, step_after_undo, step_after_redo,
          step_cancel_predict, step_after_cancel, step_after_cancel_settled,
          step_predict_again, wait_for_prediction("predict_again"), step_after_predict_again,
          step_export_with_the_file_browser, step_export_confirm, step_after_export,
