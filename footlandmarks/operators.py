@@ -188,7 +188,7 @@ def _is_ours(ob, target) -> bool:
     a user's own annotations on the scan do not), fitted copies, left-out points."""
     if ob.type == 'EMPTY':
         return ob.parent == target and "distance_to_scan" in ob.keys()
-    return is_ours(ob)
+    return made_by_a_prediction(ob)
 
 
 def remove_predictions(target, scene) -> int:
@@ -263,7 +263,7 @@ class FOOTLM_PG_scan_name(bpy.types.PropertyGroup):
     """One scan of a Selected Scans run, by name (kept on the operator for Adjust Last Operation)."""
 
 
-def is_ours(ob) -> bool:
+def made_by_a_prediction(ob) -> bool:
     """What a prediction made (fitted copies, left-out points): never a scan to predict on."""
     return ob.get("footlandmarks_template") is not None or ob.get("footlandmarks_left_out_points") is not None
 
@@ -271,8 +271,9 @@ def is_ours(ob) -> bool:
 def selected_scans(context, template) -> list:
     """The selected meshes a Selected Scans run puts landmarks on, by name: all but the template
     and what earlier predictions made."""
-    return sorted((o for o in (context.selected_objects or [])
-                   if o.type == 'MESH' and o != template and not is_ours(o)), key=lambda o: o.name)
+    scans = [o for o in (context.selected_objects or [])
+             if o.type == 'MESH' and o != template and not made_by_a_prediction(o)]
+    return sorted(scans, key=lambda o: o.name)
 
 
 def selection_template(context, name: str):
