@@ -386,7 +386,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         if not self._start_next(context):
             return self._end(context)
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
+        self._timer = wm.event_timer_add(0.25, window=context.window)    # progress 4 times a second
         wm.modal_handler_add(self)
         self._show_progress(context)
         return {'RUNNING_MODAL'}
@@ -483,9 +483,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                 f"{job.stage} {100 * job.fraction:.0f} %   (Esc: cancel)")
         if context.workspace is not None:
             context.workspace.status_text_set(text)
-        for area in context.window.screen.areas:      # the panel's progress bar
-            if area.type == 'VIEW_3D':
-                area.tag_redraw()
+        _redraw_sidebars(context.window)               # the panel's progress bar
 
     def _stop(self, context):
         _running.update(job=None, target=None, label="")
@@ -493,9 +491,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         # from cancel() (a file being loaded) the window or workspace may be gone already
         if context.workspace is not None:
             context.workspace.status_text_set(None)
-        for area in (context.window.screen.areas if context.window is not None else ()):
-            if area.type == 'VIEW_3D':
-                area.tag_redraw()
+        _redraw_sidebars(context.window)
 
     # ------------------------------------------------------------------ at once
 
@@ -559,6 +555,16 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                               f"{seconds:.1f} s: {side}, fit residual "
                               f"{convert.length_text(context.scene, r.fit_residual)}, farthest "
                               f"landmark {convert.length_text(context.scene, worst)} from the scan")
+
+
+def _redraw_sidebars(window):
+    """Redraw the 3D views' sidebars only (the progress bar), not the whole views: drawing
+    takes CPU from the registration's thread."""
+    for area in (window.screen.areas if window is not None else ()):
+        if area.type == 'VIEW_3D':
+            for region in area.regions:
+                if region.type == 'UI':
+                    region.tag_redraw()
 
 
 # what a running prediction lets through to the window: looking around, never editing

@@ -211,6 +211,7 @@ def wait_for_prediction(name):
             STEPS.insert(0, step)
             return 0.2
     step.__name__ = f"wait_for_{name}"
+    step.quiet = True      # no forced redraw: with software GL one takes the CPU the fit runs on
     return step
 
 
@@ -458,6 +459,9 @@ def step_esc_on_the_second_scan():
     return 2.0
 
 
+step_esc_on_the_second_scan.quiet = True
+
+
 def step_after_esc_on_the_second_scan():
     report["running_after_second_esc"] = running()
     report["fit_seconds_after_second_esc"] = fit_seconds()
@@ -515,7 +519,8 @@ def run_next():
             finish(0)
         step = STEPS.pop(0)
         delay = step() or 0.3
-        redraw()
+        if not getattr(step, "quiet", False):
+            redraw()
         report["steps"].append(step.__name__)
     except Exception:
         report["error"] = traceback.format_exc()
