@@ -12,6 +12,12 @@ panel is drawn there, no undo step is pushed, and a wrong property name in draw(
 only prints an error in the sidebar. Writes OUT_DIR/report.json (what was drawn,
 made, undone) and, where xwd and pnmtopng exist, screenshots; exits 0 when every
 step ran, 1 otherwise (the caller checks the report and the log).
+
+Writing steps: STEPS runs one step per timer call; a step returns the seconds to wait
+(panels animate: ~1 s before a screenshot). A step that must wait for something (a
+running prediction) puts itself back at the front of STEPS and is marked `.quiet = True`,
+so no full redraw is forced between its polls (with software GL one takes the CPU the
+prediction runs on). A file load drops the timer: see step_new_file.
 """
 import json
 import os
