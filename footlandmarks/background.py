@@ -9,7 +9,6 @@ every ICP iteration, and the report raises Cancelled once cancel() was asked. No
 from __future__ import annotations
 
 import threading
-import time
 import traceback
 
 
@@ -26,7 +25,6 @@ class Job:
         self.value = None           # what work returned
         self.error = None           # what it raised instead (Cancelled after a cancel)
         self.details = ""           # that exception's traceback, for the console
-        self.started = time.perf_counter()
         self._cancel = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(work,), name=name, daemon=True)
         self._thread.start()
@@ -59,6 +57,3 @@ class Job:
         """Block until the work ends (or timeout seconds); True when it has."""
         self._thread.join(timeout)
         return self.done
-
-    def seconds(self) -> float:
-        return time.perf_counter() - self.started

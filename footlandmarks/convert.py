@@ -138,12 +138,14 @@ def one_set(empties, active=None):
         groups.setdefault(collection_of(e), []).append(e)
     if active is not None and active in empties:
         name = collection_of(active)
-    else:
-        def made(name):       # when our collection was made; older files: by name (.001 after)
-            col = bpy.data.collections.get(name)
-            return (float(col.get("footlandmarks_made", 0.0)) if col is not None else 0.0, name)
-        name = max(groups, key=made)
+    else:         # the newest; older files without the time: by name (.001 after)
+        name = max(groups, key=lambda n: (made_time(bpy.data.collections.get(n)), n))
     return groups[name], name
+
+
+def made_time(collection) -> float:
+    """When new_collection made it (0 for any other collection, or None)."""
+    return float(collection.get("footlandmarks_made", 0.0)) if collection is not None else 0.0
 
 
 def add_landmark_empties(parent, landmarks: dict, collection, size: float | None = None,
@@ -198,7 +200,7 @@ def new_collection(base_name: str, parent_collection=None):
     """A new collection (Blender makes the name unique), linked under parent or the scene."""
     col = bpy.data.collections.new(base_name)
     (parent_collection or bpy.context.scene.collection).children.link(col)
-    col["footlandmarks_made"] = time.time()      # which prediction is the newest (one_set)
+    col["footlandmarks_made"] = time.time()      # which prediction is the newest (made_time)
     return col
 
 

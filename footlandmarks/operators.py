@@ -30,11 +30,9 @@ def fit_objects_for(scan) -> list:
     """The fit objects of every prediction made on scan, oldest first."""
     fits = [o for o in bpy.data.objects if o.get("footlandmarks_template") is not None
             and convert.made_for(o, scan)]
-
-    def made(fit):        # its collection's making time (convert.new_collection); else by name
-        col = fit.users_collection[0] if fit.users_collection else None
-        return float(col.get("footlandmarks_made", 0.0)) if col is not None else 0.0
-    return sorted(fits, key=made)        # stable: objects without a time keep their order
+    # by their collection's making time; stable: fits without one keep their (name) order
+    return sorted(fits, key=lambda f: convert.made_time(
+        f.users_collection[0] if f.users_collection else None))
 
 
 class UserError(Exception):
@@ -411,8 +409,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             self._job = Job(lambda progress: compute_prediction(inputs, options, progress, combine, both),
                             stage="checking the scan")      # what the core does before its first report
             self._inputs, self._current, self._scan_t0 = inputs, name, time.perf_counter()
-            _running.update(job=self._job, target=name,
-                            label=f"scan {self._n - len(self._queue)} of {self._n}" if self._n > 1 else "")
+            self._label = f"scan {self._n - len(self._queue)} of {self._n}" if self._n > 1 else ""
+            _running.update(job=self._job, label=self._label)
             return True
         self._job = None
         return False
@@ -478,7 +476,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         job = self._job
         if job is None:
             return
-        label = _running.get("label")
+        label = self._label
         text = (f"Predicting landmarks on '{self._current}'{' (' + label + ')' if label else ''}: "
                 f"{job.stage} {100 * job.fraction:.0f} %   (Esc: cancel)")
         if context.workspace is not None:
@@ -486,7 +484,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         _redraw_sidebars(context.window)               # the panel's progress bar
 
     def _stop(self, context):
-        _running.update(job=None, target=None, label="")
+        _running.update(job=None, label="")
         context.window_manager.event_timer_remove(self._timer)
         # from cancel() (a file being loaded) the window or workspace may be gone already
         if context.workspace is not None:
@@ -575,13 +573,12 @@ _NAVIGATION |= {f"NUMPAD_{k}" for k in (*"0123456789", "PERIOD", "PLUS", "MINUS"
 
 # the prediction running in the window, for the panel (one at a time: the modal operator
 # holds the window's input until it ends)
-_running = {"job": None, "target": None, "label": ""}
+_running = {"job": None, "label": ""}
 
 
 def running_job():
-    """(job, scan name, "scan i of n" or "") of the prediction running in the window, or
-    (None, None, "")."""
-    return _running["job"], _running["target"], _running["label"]
+    """(job, "scan i of n" or "") of the prediction running in the window, or (None, "")."""
+    return _running["job"], _running["label"]
 
 
 class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):

@@ -20,7 +20,7 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
     def draw(self, context):
         s = context.scene.footlandmarks
         layout = self.layout
-        job = running_job()[0]
+        job, label = running_job()
         top = layout.column()
         top.enabled = job is None       # greyed while a prediction holds the window's input
         col = top.column(align=True)
@@ -31,7 +31,6 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
             col.prop(s, "combine")
         draw_options(top.box(), s)
         if job is not None:          # Predict pressed: its progress until it is in
-            label = running_job()[2]
             col = layout.column()
             col.progress(factor=job.fraction, type='BAR',
                          text=f"{label + ': ' if label else ''}{job.stage} {100 * job.fraction:.0f} %")

@@ -438,7 +438,7 @@ def test_the_panel_shows_a_running_predictions_progress_instead_of_the_button(sc
 
     job = background.Job(work)
     assert reached.wait(10)
-    ops._running.update(job=job, target=scan.name)
+    ops._running.update(job=job)
     try:
         panel = type("P", (), {"layout": _Recorder()})()
         bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
@@ -447,7 +447,7 @@ def test_the_panel_shows_a_running_predictions_progress_instead_of_the_button(sc
         assert not [c for c in panel.layout.calls if c[0] == "operator"]
         assert any("Esc to cancel" in c[2].get("text", "") for c in panel.layout.calls if c[0] == "label")
     finally:
-        ops._running.update(job=None, target=None)
+        ops._running.update(job=None)
         job.cancel()
         release.set()
     assert job.wait(10) and isinstance(job.error, background.Cancelled)

@@ -67,7 +67,7 @@ def count_draws():
 
     def show_progress(self, context):      # what the status bar is told while Predict runs
         job = self._job
-        report["progress_shown"].append([job.fraction, job.stage, ops.running_job()[2]])
+        report["progress_shown"].append([job.fraction, job.stage, ops.running_job()[1]])
         shown(self, context)
     ops.FOOTLM_OT_predict._show_progress = show_progress
 
@@ -206,19 +206,25 @@ def step_while_predicting_shot():
         shot("2a_predicting.png")
 
 
-def wait_for_prediction(name):
-    """A step that comes back every 0.2 s until the running prediction is in (at most 60 s)."""
+def wait_until(name, done, every=0.2, limit=60.0):
+    """A step that comes back every `every` seconds until done() (at most `limit` seconds;
+    done() may raise to give up sooner)."""
     def step():
         waited = report.setdefault("waited", {})
-        waited[name] = waited.get(name, 0.0) + 0.2
-        if running():
-            if waited[name] > 60:
-                raise RuntimeError(f"{name}: the prediction did not end in 60 s")
+        waited[name] = waited.get(name, 0.0) + every
+        if not done():
+            if waited[name] > limit:
+                raise RuntimeError(f"{name}: not done in {limit:.0f} s")
             STEPS.insert(0, step)
-            return 0.2
+            return every
     step.__name__ = f"wait_for_{name}"
     step.quiet = True      # no forced redraw: with software GL one takes the CPU the fit runs on
     return step
+
+
+def wait_for_prediction(name):
+    """Until the running prediction is in."""
+    return wait_until(name, lambda: not running())
 
 
 def step_after_predict():
@@ -452,20 +458,16 @@ def step_predict_selected_then_esc():
     report["predict_selected_again"] = press_predict(selected_scans=True)
 
 
+def second_scan_started():
+    label = sys.modules[MOD + ".operators"].running_job()[1]
+    if label != "scan 2 of 2" and not running():
+        raise RuntimeError(f"the second scan never started (label {label!r})")
+    return label == "scan 2 of 2"
+
+
 def step_esc_on_the_second_scan():
-    waited = report.setdefault("waited", {})
-    waited["second"] = waited.get("second", 0.0) + 0.05
-    label = sys.modules[MOD + ".operators"].running_job()[2]
-    if label != "scan 2 of 2":
-        if waited["second"] > 60 or not running():
-            raise RuntimeError(f"the second scan never started (label {label!r})")
-        STEPS.insert(0, step_esc_on_the_second_scan)
-        return 0.05
     key('ESC')
     return 2.0
-
-
-step_esc_on_the_second_scan.quiet = True
 
 
 def step_after_esc_on_the_second_scan():
@@ -512,7 +514,8 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_add_landmark_at_cursor, step_add_landmark_shot,
          step_import_second_scan, step_predict_selected, wait_for_prediction("selected"),
          step_after_predict_selected, step_undo_selected, step_after_undo_selected,
-         step_after_redo_selected, step_predict_selected_then_esc, step_esc_on_the_second_scan,
+         step_after_redo_selected, step_predict_selected_then_esc,
+         wait_until("second_scan", second_scan_started, every=0.05), step_esc_on_the_second_scan,
          step_after_esc_on_the_second_scan,
          step_open_another_file_while_predicting, step_new_file, step_after_new_file]
 
