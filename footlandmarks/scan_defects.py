@@ -1,7 +1,9 @@
-"""Scanner defects added to footbench cases: more leg, a floor, a second foot, a hole, noise.
+"""Scanner defects added to footbench cases: more leg, less ankle, a floor, a second foot, a hole,
+noise.
 
 footbench's targets are clean whole feet cut like the template. Real scans
-reach higher up the leg, stand on a floor, miss patches. These functions add
+reach higher up the leg or are cut lower at the ankle (often closed there with a flat
+cap), stand on a floor, miss patches. These functions add
 such defects to a case (its ground truth is unchanged: the foot itself is not
 moved), so the tests and `tools/scan_defects.py` can measure what each does
 to the landmarks. Sizes are in metres, footbench's units.
@@ -43,6 +45,36 @@ def add_leg(points, truth_landmarks, template_landmarks, height, tilt_deg=0.0, s
         fwd = np.r_[(toe - heel)[:2], 0.0]
         tube = tube @ rotation_about(np.cross([0.0, 0.0, 1.0], fwd), np.radians(tilt_deg)).T
     return T.apply(np.vstack([Xt, tube + np.r_[c, top]]))
+
+
+def cut_ankle(points, faces, truth_landmarks, template_landmarks, height, cap=True):
+    """(points, faces): the case cut `height` above its sole, as scanners cut the leg (the
+    shared in-store scans at 10 cm; footbench's feet reach 15-16 cm), and with cap=True closed
+    there by a flat cap of points as dense as the foot's surface, triangulated and facing
+    up (a closed scanner mesh). Faces keep the triangles below the cut (None stays None;
+    the cap is then bare points too)."""
+    from scipy.spatial import ConvexHull, Delaunay, cKDTree
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    z_cut = Xt[:, 2].min() + height
+    keep = Xt[:, 2] <= z_cut
+    Y, F = Xt[keep], faces_within(faces, keep)
+    if not cap:
+        return T.apply(Y), F
+    rim = Y[Y[:, 2] > z_cut - 0.004]
+    outline = Delaunay(rim[ConvexHull(rim[:, :2]).vertices, :2])
+    spacing = float(np.median(cKDTree(Y).query(Y, k=2)[0][:, 1]))
+    lo, hi = rim[:, :2].min(axis=0), rim[:, :2].max(axis=0)
+    g = np.stack(np.meshgrid(np.arange(lo[0], hi[0], spacing), np.arange(lo[1], hi[1], spacing)),
+                 axis=-1).reshape(-1, 2)
+    g = g[outline.find_simplex(g) >= 0]
+    lid = np.c_[g, np.full(len(g), z_cut)]
+    if F is None:
+        return T.apply(np.vstack([Y, lid])), None
+    tri = Delaunay(g).simplices
+    a, b, c = g[tri[:, 0]], g[tri[:, 1]], g[tri[:, 2]]
+    cw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) < 0
+    tri[cw] = tri[cw][:, ::-1]                      # counter-clockwise seen from above: facing up
+    return T.apply(np.vstack([Y, lid])), np.vstack([F, tri + len(Y)])
 
 
 def add_floor(points, truth_landmarks, template_landmarks, n=5000, seed=0, foot=None):

@@ -1,4 +1,5 @@
-"""What scanner defects do to the landmarks: more leg, a floor, a hole, noise, on footbench cases.
+"""What scanner defects do to the landmarks: more leg, less ankle, a floor, a hole, noise, on
+footbench cases.
 
 Adds one defect at a time to the first N cases of a suite (footlandmarks.scan_defects)
 and prints the landmark error (mean / median / max mm, failures > 15 mm) per setting,
@@ -6,6 +7,8 @@ next to the clean cases, with the median seconds per case:
 
     .venv/bin/python tools/scan_defects.py leg ../shared/footbench/standard --cases 10 \\
         --heights 0.15,0.25,0.4 --tilts 0,25
+    .venv/bin/python tools/scan_defects.py cut ../shared/footbench/standard --cases 10 \\
+        --heights 0.12,0.1,0.08
     .venv/bin/python tools/scan_defects.py floor ../shared/footbench/standard --cases 10 \\
         --points 750,5000
     .venv/bin/python tools/scan_defects.py hole ../shared/footbench/standard --cases 10 \\
@@ -55,6 +58,12 @@ def settings(a, other):
                             lambda m, g, lm, h=h, t=t: (scan_defects.add_leg(m.vertices, g, lm, h, t,
                                                                              calf=a.calf), None),
                             None))
+    elif a.defect == "cut":
+        for h in _floats(a.heights):
+            for cap in (False, True):
+                out.append((f"cut {100 * h:.0f} cm up, {'capped' if cap else 'open'}",
+                            lambda m, g, lm, h=h, cap=cap: scan_defects.cut_ankle(m.vertices, m.faces, g, lm,
+                                                                                  h, cap), None))
     elif a.defect == "floor":
         for n in _floats(a.points):
             out.append((f"floor of {int(n)} points",
@@ -77,10 +86,11 @@ def _floats(text):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("defect", choices=["leg", "floor", "hole", "noise", "touching"])
+    ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
-    ap.add_argument("--heights", default="0.15,0.25,0.4", help="leg lengths above the ankle (m)")
+    ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
+                                      "cut: heights above the sole (default 0.12,0.1,0.08), m")
     ap.add_argument("--tilts", default="0,25", help="leg tilt towards the toes (degrees)")
     ap.add_argument("--calf", type=float, default=1.0,
                     help="leg radius 30 cm up, in ankle radii (1: a straight tube)")
@@ -91,6 +101,7 @@ def main(argv=None):
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
+    a.heights = a.heights or ("0.12,0.1,0.08" if a.defect == "cut" else "0.15,0.25,0.4")
     overrides = parse_overrides(a.set)
     V, lm = suite.source_template(a.suite, "5k")
     other = {}

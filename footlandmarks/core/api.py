@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import validate
+from .ankle_cut import cut_warning, find_cut
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
@@ -40,6 +41,7 @@ from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 
 METHODS = ("graph", "icp", "cpd")
+CUT_ROUNDS = 3                        # rigid stages run again below a scan's ankle cut, at most
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
 POLISH_SCAN_POINTS = 8000             # scan points pairing scan -> template in the ICP polishes and
                                       # side scores: a uniform subset of a denser scan (a 30k-point
@@ -228,15 +230,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         keep = floor_kept(X, V, rng_floor)
         if keep is not None:
             floor_share = 1.0 - float(keep.mean())
-            if X_all is not X:             # a subset: the whole scan (measured on) loses the
-                                           # floor too, each point as its nearest in the subset
-                whole = _on_whole(keep, X, X_all)
-                X_all, FX_all, idx_all = X_all[whole], faces_within(FX_all, whole), idx_all[whole]
-                X, FX = X[keep], None
-            else:
-                X, FX = X[keep], faces_within(FX, keep)
-                X_all, FX_all, idx_all = X, FX, idx_all[keep]
-            scan_normals = None if scan_normals is None else scan_normals[keep]
+            X, FX, X_all, FX_all, idx_all, scan_normals = _left_out(keep, X, FX, X_all, FX_all,
+                                                                    idx_all, scan_normals)
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -255,7 +250,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     if one_sided:
         T, mirrored, margin, sigma2 = _one_sided_stage(Xn, Vn, opts, rng)
     else:
-        T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng, polish)
+        poses = {}                     # each side's pose, for the ankle-cut check below
+        T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng, polish, poses)
     timings["rigid"] = time.perf_counter() - t
     # the working frame is the template's normalised (and, if so decided, mirrored) frame:
     # the scan comes to the template, so every setting below means the same for any scan
@@ -312,6 +308,40 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             r.scan_kept = _mask(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
             return r
+    cut, capped = None, False
+    if method == "graph" and opts.match_cut and not one_sided:
+        # the scan ends lower up the leg than the template: fit the template below the cut
+        # (core.ankle_cut), the rigid stage again first, then a second look from that pose.
+        # Both sides' poses are looked at: the template's extra ankle can win the wrong side
+        for _ in range(CUT_ROUNDS):
+            found = None
+            for side in sorted(poses, key=lambda m: m != mirrored):      # the chosen side first
+                Ms, Ts = (MIRROR if side else np.eye(3)), poses[side]
+                found = find_cut(Vn @ Ms.T, names, Ln @ Ms.T, Ts.inverse().apply(Xn), FX,
+                                 None if scan_normals is None else scan_normals @ Ts.R)
+                if found is not None:
+                    break
+            if found is None:
+                break
+            if found.scan_cap is not None:
+                capped = True
+                X, FX, X_all, FX_all, idx_all, scan_normals = _left_out(
+                    ~found.scan_cap, X, FX, X_all, FX_all, idx_all, scan_normals)
+                Xn = nx.apply(X)
+                polish = _polish_index(len(X), rng)
+            elif cut is not None and np.mean(found.template_kept != cut.template_kept) < 0.01:
+                cut = found
+                break
+            cut, poses = found, {}
+            report(0.05, "rigid alignment below the ankle cut")
+            T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn[cut.template_kept], opts, method, rng,
+                                                       polish, poses)
+        if cut is not None:
+            M = MIRROR if mirrored else np.eye(3)
+            Vw, Lw = Vn @ M.T, Ln @ M.T
+            Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
+            Xw = T.inverse().apply(Xn)
+    fitted = None if cut is None else cut.template_kept     # template vertices in the data terms
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
@@ -326,12 +356,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         if opts.affine and not one_sided:
             t = time.perf_counter()
             report(0.1, "affine alignment")
-            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng_affine, target.tree, polish)
+            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng_affine, target.tree, polish,
+                                      fitted)
             W4 = to_world.matrix()
             affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
-        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings, one_sided)
+        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings, one_sided,
+                                            fitted)
         timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
         energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
     elif method == "cpd":
@@ -356,6 +388,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                          seems_one_sided)
     if floor_share:
         warnings.insert(0, floor_warning(floor_share))
+    if cut is not None:
+        warnings.insert(0, cut_warning(cut, capped))
     landmarks_world = to_world.apply(LYd)
     measurements = {}
     if opts.measurements:
@@ -384,7 +418,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
 
 # ----------------------------------------------------------------------------- stages
 
-def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None):
+def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=None):
     """(T template_n -> target_n, mirrored?, side score margin, CPD sigma^2).
 
     side="auto" fits the template and its mirror image and keeps the likelier:
@@ -427,6 +461,8 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None):
     else:
         mirrored, margin = sides[0], float("nan")
     _, T, sigma2 = fits[mirrored]
+    if poses is not None:                # poses: filled with {mirrored?: T} of every side fitted
+        poses.update({m: f[1] for m, f in fits.items()})
     return T, mirrored, margin, sigma2
 
 
@@ -444,6 +480,20 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
     return thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
+
+
+def _left_out(keep, X, FX, X_all, FX_all, idx_all, normals):
+    """The scan without the points keep (a mask over X) leaves out: (X, FX, X_all, FX_all,
+    idx_all, normals) again. Where X is a subset of a denser scan X_all (measured on), that
+    one loses them too, each of its points as its nearest in the subset."""
+    if X_all is not X:
+        whole = _on_whole(keep, X, X_all)
+        X_all, FX_all, idx_all = X_all[whole], faces_within(FX_all, whole), idx_all[whole]
+        X, FX = X[keep], None
+    else:
+        X, FX = X[keep], faces_within(FX, keep)
+        X_all, FX_all, idx_all = X, FX, idx_all[keep]
+    return X, FX, X_all, FX_all, idx_all, None if normals is None else normals[keep]
 
 
 def _on_whole(keep, X, X_all):
@@ -479,7 +529,7 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
     return fit.transform, fit.mirrored, margin, None
 
 
-def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None):
+def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None):
     """Affine CPD, then a symmetric affine ICP polish; returns the moved points and the 4x4.
 
     Without the CPD (affine_cpd=False, the ICP from the rigid fit) footbench's medians
@@ -487,20 +537,23 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None):
     different ankle cut (left/right disagreement 7.6 mm instead of 3.6): CPD's outlier
     model keeps what the template does not have from pulling it."""
     aff = Affine(np.eye(3), np.zeros(3))
+    Vf = Vw if fitted is None else Vw[fitted]     # fitted: the template below a scan's ankle cut
     if opts.affine_cpd:
-        si, sx = even_subsample(Vw, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
+        si, sx = even_subsample(Vf, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
-        aff, _, _ = cpd_affine(Xw[sx], Vw[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
-    aff = icp_affine_symmetric(Xw, Vw[even_subsample(Vw, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x,
+        aff, _, _ = cpd_affine(Xw[sx], Vf[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
+    aff = icp_affine_symmetric(Xw, Vf[even_subsample(Vf, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x,
                                X_rev=None if polish is None else Xw[polish])
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
     return aff.apply(Vw), aff.apply(Lw), A4
 
 
-def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False):
+def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
+                 fitted=None):
     """Build the deformation graph on the (aligned) template and fit it; returns the moved
-    template, moved landmarks, the fitted points and the fit trace."""
+    template, moved landmarks, the fitted points and the fit trace. fitted: which template
+    vertices the data terms see (None: all); the graph covers and moves every one."""
     t = time.perf_counter()
     report(0.15, "deformation graph")
     # nodes come from at most 10k evenly spread vertices: the same cover, less work at 44k
@@ -508,9 +561,9 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
     graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
                         rng, weighting=opts.weighting)
     graph.node_vertex = pool[graph.node_vertex]
-    fit_idx = np.arange(len(Y))
-    if opts.max_fit_points is not None and len(Y) > opts.max_fit_points:
-        fit_idx = even_subsample(Y, opts.max_fit_points, rng)
+    fit_idx = np.arange(len(Y)) if fitted is None else np.flatnonzero(fitted)
+    if opts.max_fit_points is not None and len(fit_idx) > opts.max_fit_points:
+        fit_idx = fit_idx[even_subsample(Y[fit_idx], opts.max_fit_points, rng)]
     if Fw is not None:
         N = vertex_normals(Y, Fw)
         if opts.robust:

@@ -51,6 +51,8 @@ class Options:
                                       # out before anything else (ours)
     crop_leg: bool = True             # scan points well above the template's top (a leg it
                                       # lacks) are left out and the fit started again (ours)
+    match_cut: bool = True            # a scan cut lower at the ankle than the template: its cap
+                                      # and the template above the cut are left out (core.ankle_cut; ours)
     split_two_feet: bool = True       # a scan of two feet, apart or touching, is registered
                                       # on each and one foot kept (core.two_feet; ours;
                                       # False: feet apart are refused, touching ones warned)
@@ -77,7 +79,7 @@ class Options:
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
-                       crop_leg=False, remove_floor=False, split_two_feet=False,
+                       crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)

@@ -5,7 +5,7 @@ import pytest
 from footlandmarks.core import predict_landmarks
 from footlandmarks.core.geometry import Similarity, rotation_about, sample_mesh_surface
 from footlandmarks.core.landmarks import landmark_error
-from footlandmarks.scan_defects import add_floor, add_leg
+from footlandmarks.scan_defects import add_floor, add_leg, cut_ankle
 from tests.conftest import load_case
 
 FAST = dict(stiffness_schedule=(0.01, 0.1, 1.0), iterations=5)
@@ -202,6 +202,9 @@ def test_real_left_and_right_scans_agree(data_dir):
     rl, rr, dis = left_right_consistency(t.vertices, t.faces, lm, left, right,
                                          Options(template_side="left"))
     assert rl.target_side == "left" and rr.target_side == "right"
+    # they are cut (and capped) 10 cm above the floor, the template reaches 15 cm
+    from footlandmarks.core.ankle_cut import CUT_WARNING
+    assert all(any(w.startswith(CUT_WARNING) for w in r.warnings) for r in (rl, rr))
     d = np.array(list(dis.values())) * 1000.0
     assert d.mean() < 5.0 and d.max() < 9.0, dict(zip(dis, d.round(1)))
 
@@ -224,7 +227,9 @@ def test_a_real_scan_of_both_feet_gives_each_foot_as_scanned_alone(data_dir):
         r = predict_landmarks(t.vertices, lm, X, template_faces=t.faces, target_faces=FX,
                               template_side="left", other_foot=other)
         assert r.target_side == side and r.warnings[0].startswith("the scan held two feet apart")
-        assert r.scan_kept[:n_left].all() != other and r.scan_kept[n_left:].all() == other
+        mine, others = ((r.scan_kept[n_left:], r.scan_kept[:n_left]) if other
+                        else (r.scan_kept[:n_left], r.scan_kept[n_left:]))
+        assert not others.any() and mine.mean() > 0.9      # less its cap (core.ankle_cut)
         alone = predict_landmarks(t.vertices, lm, foot.vertices, template_faces=t.faces,
                                   target_faces=foot.faces, template_side="left")
         assert np.abs(r.landmark_array - alone.landmark_array).max() < 5e-4     # metres
@@ -250,6 +255,40 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert r.scan_kept[:n_foot].mean() > 0.99 and r.scan_kept[n_foot:].mean() < 0.3
     plain = predict_landmarks(V, lm, X, template_faces=F, crop_leg=False)
     assert not any("above the template's top" in w for w in plain.warnings)
+
+
+def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, standard_dir):
+    """case_009 cut 10 cm above its sole (the template reaches 15 cm), the cut left open: the
+    template's extra ankle won the mirrored side and a pitched pose (30 mm). Now the
+    template above the cut stays out of the fit, with a warning; every vertex still moves."""
+    from footlandmarks.core.ankle_cut import CUT_WARNING
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_009")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.10, cap=False)
+    X0 = X.copy()
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    err = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
+    assert err < 5.0 and r.side == "same"
+    assert any(w.startswith(CUT_WARNING) for w in r.warnings)
+    assert r.deformed_vertices.shape == V.shape and np.array_equal(X, X0)
+    plain = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, match_cut=False)
+    assert not any(w.startswith(CUT_WARNING) for w in plain.warnings)
+    assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 5.0
+
+
+@pytest.mark.parametrize("mesh", [True, False])
+def test_the_flat_cap_closing_a_cut_is_left_out(template_5k, standard_dir, mesh):
+    """A scanner closes its cut with a flat cap (the real scans do): the cap is no foot
+    surface and is left out of the scan, for a mesh (its normals) and bare points (theirs
+    estimated); the foot's own points all stay."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_003")
+    X, FX = cut_ankle(m.vertices, m.faces if mesh else None, truth["landmarks"], lm, 0.10)
+    n_foot = len(cut_ankle(m.vertices, None, truth["landmarks"], lm, 0.10, cap=False)[0])  # lid after
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.0
+    assert any("cap" in w for w in r.warnings)
+    assert r.scan_kept[:n_foot].mean() > 0.98 and r.scan_kept[n_foot:].mean() < 0.05
 
 
 @pytest.mark.parametrize("defect", ["leg", "floor"])
@@ -508,3 +547,13 @@ def test_the_added_defects_leave_the_foot_where_it_was(template_2k, standard_dir
     assert np.linalg.norm(P - np.asarray(g["heel"]), axis=1).min() > 0.03
     from footlandmarks.scan_defects import add_noise
     assert abs(np.std(add_noise(X, 0.002) - X) - 0.002) < 2e-4
+    low, low_f = cut_ankle(X, m.faces, g, lm, 0.09, cap=False)
+    assert len(low) < len(X) and upright(low, g, lm)[0][:, 2].max() <= Xt[:, 2].min() + 0.09
+    assert low_f.max() < len(low)
+    capped, cap_f = cut_ankle(X, m.faces, g, lm, 0.09)
+    assert np.allclose(capped[:len(low)], low) and cap_f.max() < len(capped) and len(cap_f) > len(low_f)
+    lid = upright(capped[len(low):], g, lm)[0]
+    assert len(lid) > 50 and np.allclose(lid[:, 2], Xt[:, 2].min() + 0.09)
+    from footlandmarks.core.geometry import vertex_normals
+    up = upright(capped, g, lm)[0]
+    assert (vertex_normals(up, cap_f[len(low_f):])[len(low):, 2] > 0.99).all()    # facing up
