@@ -89,6 +89,6 @@ def _cap(Xw, N, up, hs, top):
 
 def cut_warning(cut: AnkleCut, capped: bool) -> str:
     """The warning a cut fit carries: where the cut is, and what was done about it."""
-    return (f"{CUT_WARNING} (the template reaches {100 * cut.below_top:.0f}% of the foot's length "
-            f"higher): its ankle above the cut was left out of the fit and only follows the rest"
-            + ("; the flat cap closing the scan's cut was left out too" if capped else ""))
+    return (f"{CUT_WARNING} (by {100 * cut.below_top:.0f}% of the foot's length): the "
+            f"template above the cut is not fitted, it only follows the rest"
+            + ("; the flat cap on the scan's cut was left out" if capped else ""))
