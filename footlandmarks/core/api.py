@@ -311,8 +311,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     cut, capped = None, False
     if method == "graph" and opts.match_cut and not one_sided:
         # the scan ends lower up the leg than the template: fit the template below the cut
-        # (core.ankle_cut), the rigid stage again first, then a second look from that pose.
-        # Both sides' poses are looked at: the template's extra ankle can win the wrong side
+        # (core.ankle_cut), the rigid stage again first, and look again from each new pose
+        # until the cut settles. Both sides' poses are looked at: the template's extra ankle
+        # can win the wrong side, and only the other side's pose then shows the cut
         for _ in range(CUT_ROUNDS):
             found = None
             for side in sorted(poses, key=lambda m: m != mirrored):      # the chosen side first
