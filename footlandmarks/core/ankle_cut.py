@@ -8,8 +8,11 @@ the heel and the arch (footbench cases cut at 10 cm: one case of ten off by 30 m
 8 cm five). Once the rigid stage has stood the template on the scan, the scan's top
 along the template's up direction says where the cut is; the api then leaves the cap
 out of the scan, and the template's vertices above the cut out of every data term, and
-runs the rigid stage again. The whole template is still deformed (the part above the
-cut follows the graph), so its vertex count and the landmarks are unchanged.
+runs the rigid stage again. Cut lower still (8 cm), the extra ankle turns the first pose
+on both sides, so no pose shows the cut; when that pose also fits poorly (MISPOSED), the
+cut is looked for from the pose of the template's lowest 8 cm. The whole template is
+still deformed (the part above the cut follows the graph), so its vertex count and the
+landmarks are unchanged.
 """
 from __future__ import annotations
 
@@ -29,6 +32,10 @@ CAP_FACING = 0.8         # ... whose normal is this close to up (|cos|) are the 
 CAP_PLANE = 0.004        # the cap: points within this of the seed's plane (~1 mm), facing along it
 CAP_MIN_POINTS = 10
 MIN_KEPT = 0.4           # a cut leaving less of the template than this is no ankle cut (a sole)
+MISPOSED = 0.022         # a rigid fit this far from the scan (trimmed symmetric distance, template
+                         # lengths, ~6 mm; standard and hard suites: at most 0.0198) that shows no
+                         # cut is tried again from the template's lowest part, ...
+LOW_PART = 0.3           # ... its vertices up to this height above its sole (~8 cm)
 CUT_WARNING = "the scan is cut lower at the ankle than the template"
 
 
@@ -85,6 +92,13 @@ def _cap(Xw, N, up, hs, top):
         c = float(np.median(P @ n))
     cap = (np.abs(Xw @ n - c) < CAP_PLANE) & (np.abs(N @ n) > CAP_FACING)
     return cap if cap.sum() >= CAP_MIN_POINTS else None
+
+
+def low_part(V, names, L) -> np.ndarray:
+    """Which template vertices lie within LOW_PART of its sole (along its foot frame's up):
+    what every scan of a foot has, however low the scanner cut it."""
+    h = V @ foot_frame(dict(zip(names, L)), V).up
+    return h <= h.min() + LOW_PART
 
 
 def cut_warning(cut: AnkleCut, capped: bool) -> str:

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import validate
-from .ankle_cut import cut_warning, find_cut
+from .ankle_cut import MISPOSED, cut_warning, find_cut, low_part
 from .baselines import cpd_nonrigid
 from .correspondences import Matching, TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
@@ -309,12 +309,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             r.seconds = time.perf_counter() - t_start
             return r
     cut, capped = None, False
-    if method == "graph" and opts.match_cut and not one_sided:
+    if method == "graph" and opts.match_cut and not one_sided and scan_total is None:
         # the scan ends lower up the leg than the template: fit the template below the cut
         # (core.ankle_cut), the rigid stage again first, and look again from each new pose
         # until the cut settles. Both sides' poses are looked at: the template's extra ankle
-        # can win the wrong side, and only the other side's pose then shows the cut
-        for _ in range(CUT_ROUNDS):
+        # can win the wrong side, and only the other side's pose then shows the cut. Not in
+        # the restart after a leg's crop: the scan's top is then where the crop cut it
+        rounds, low_tried = 0, False
+        while rounds < CUT_ROUNDS:
             found = None
             for side in sorted(poses, key=lambda m: m != mirrored):      # the chosen side first
                 Ms, Ts = (MIRROR if side else np.eye(3)), poses[side]
@@ -323,7 +325,17 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 if found is not None:
                     break
             if found is None:
+                if cut is None and not low_tried and set(FRAME_NEEDS) <= set(names):
+                    # no pose shows a cut, but the fit is poor: a scan cut so low that the
+                    # template's ankle turned the pose on both sides shows its cut from the
+                    # pose of the template's lowest part (core.ankle_cut.MISPOSED)
+                    low_tried = True
+                    if symmetric_fit_score(T.apply(Vw[even_subsample(Vw, 1500, rng)]), Xn) > MISPOSED:
+                        poses = {}
+                        _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng, polish, poses)
+                        continue
                 break
+            rounds += 1
             if found.scan_cap is not None:
                 capped = True
                 X, FX, X_all, FX_all, idx_all, scan_normals = _left_out(

@@ -257,14 +257,16 @@ def test_a_scan_with_more_leg_than_the_template_is_cropped(template_5k, standard
     assert not any("above the template's top" in w for w in plain.warnings)
 
 
-def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, standard_dir):
-    """case_009 cut 10 cm above its sole (the template reaches 15 cm), the cut left open: the
-    template's extra ankle won the mirrored side and a pitched pose (30 mm). Now the
+@pytest.mark.parametrize("cid,height", [("case_009", 0.10), ("case_000", 0.08)])
+def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, standard_dir, cid, height):
+    """Cut 10 or 8 cm above the sole (the template reaches 15 cm), the cut left open: the
+    template's extra ankle won the mirrored side and a pitched pose (30 and 32 mm; at 8 cm
+    on both sides, so only the pose of the template's lowest part shows the cut). Now the
     template above the cut stays out of the fit, with a warning; every vertex still moves."""
     from footlandmarks.core.ankle_cut import CUT_WARNING
     V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_009")
-    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.10, cap=False)
+    m, truth = load_case(standard_dir, cid)
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, height, cap=False)
     X0 = X.copy()
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
     err = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
