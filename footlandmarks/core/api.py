@@ -315,7 +315,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         # until the cut settles. Both sides' poses are looked at: the template's extra ankle
         # can win the wrong side, and only the other side's pose then shows the cut. Not in
         # the restart after a leg's crop: the scan's top is then where the crop cut it
-        rounds, low_tried = 0, False
+        rounds, low_tried, before = 0, False, None
         while rounds < CUT_ROUNDS:
             found = None
             for side in sorted(poses, key=lambda m: m != mirrored):      # the chosen side first
@@ -331,6 +331,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                     # pose of the template's lowest part (core.ankle_cut.MISPOSED)
                     low_tried = True
                     if symmetric_fit_score(T.apply(Vw[even_subsample(Vw, 1500, rng)]), Xn) > MISPOSED:
+                        # kept to go back to: a cut seen only from there must end in a good fit
+                        before = (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
+                                  mirrored, margin, sigma2)
                         poses = {}
                         _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng, polish, poses)
                         continue
@@ -349,6 +352,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             report(0.05, "rigid alignment below the ankle cut")
             T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn[cut.template_kept], opts, method, rng,
                                                        polish, poses)
+        if cut is not None and before is not None:
+            # seen only from the low part's pose: kept when the fit below the cut is good (a
+            # scan missing its forefoot fits poorly too, and its planar end is no ankle cut)
+            Vc = (Vn @ (MIRROR if mirrored else np.eye(3)).T)[cut.template_kept]
+            if symmetric_fit_score(T.apply(Vc[even_subsample(Vc, 1500, rng)]), Xn) > MISPOSED:
+                (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
+                 sigma2) = before
+                cut, capped = None, False
         if cut is not None:
             M = MIRROR if mirrored else np.eye(3)
             Vw, Lw = Vn @ M.T, Ln @ M.T

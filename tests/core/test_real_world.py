@@ -66,7 +66,9 @@ def test_stray_points_and_a_floor_pull_no_landmark_off(template_2k, standard_dir
 
 
 def test_unseen_landmarks_are_flagged(template_2k, standard_dir):
-    """Cut the front of the foot off the scan: the toe tips must say they are outside it."""
+    """Cut the front of the foot off the scan: the toe tips must say they are outside it.
+    (Its fit is poor and its flat front end looks like a cap from the wrong pose: it once
+    passed for an ankle cut, core.ankle_cut, and came out 91 mm off.)"""
     V, F, lm = template_2k
     m, truth = load_case(standard_dir, "case_017")
     X = m.vertices
