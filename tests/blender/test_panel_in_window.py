@@ -101,10 +101,14 @@ def test_the_window_stays_live_and_shows_progress_while_predict_runs(session):
     _, report, _, _ = session
     assert report["draws_while_running"].get("FOOTLM_PT_main", 0) >= 1, report["draws_while_running"]
     shown = report["progress_shown"]
-    first_run = shown[:next((i for i in range(1, len(shown)) if shown[i][0] < shown[i - 1][0]), len(shown))]
-    assert len(first_run) >= 3, shown
-    assert [p[0] for p in first_run] == sorted(p[0] for p in first_run)
-    assert {"rigid alignment", "non-rigid fit"} & {p[1] for p in first_run}, first_run
+    # one list per run (the fraction starts again); within a run it only rises
+    starts = [0] + [i for i in range(1, len(shown)) if shown[i][0] < shown[i - 1][0]] + [len(shown)]
+    runs = [shown[a:b] for a, b in zip(starts, starts[1:])]
+    assert all([p[0] for p in run] == sorted(p[0] for p in run) for run in runs), runs
+    # the first run's draws come sparsely (software GL compiles its shaders then: 2-4 draws
+    # over ~2 s on the 2-core VM), the later ones at about the timer's 4 a second
+    assert len(runs[0]) >= 2 and max(len(run) for run in runs) >= 4, shown
+    assert {"rigid alignment", "non-rigid fit"} & {p[1] for p in runs[0]}, runs[0]
 
 
 def test_esc_cancels_a_running_prediction_and_changes_nothing(session):
