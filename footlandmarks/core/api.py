@@ -253,12 +253,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         poses = {}                     # each side's pose, for the ankle-cut check below
         T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng, polish, poses)
     timings["rigid"] = time.perf_counter() - t
-    # the working frame is the template's normalised (and, if so decided, mirrored) frame:
-    # the scan comes to the template, so every setting below means the same for any scan
-    M = MIRROR if mirrored else np.eye(3)
-    Vw, Lw = Vn @ M.T, Ln @ M.T
-    Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
-    Xw = T.inverse().apply(Xn)
+    M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
         above = above_template(Vw, names, Lw, Xw)
         too_small = T.s <= scale_limits(opts, False)[0] * 1.01
@@ -309,28 +304,30 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             r.seconds = time.perf_counter() - t_start
             return r
     cut, capped = None, False
-    if method == "graph" and opts.match_cut and not one_sided and scan_total is None:
+    if (method == "graph" and opts.match_cut and not one_sided and scan_total is None
+            and set(FRAME_NEEDS) <= set(names)):
         # the scan ends lower up the leg than the template: fit the template below the cut
         # (core.ankle_cut), the rigid stage again first, and look again from each new pose
         # until the cut settles. Both sides' poses are looked at: the template's extra ankle
         # can win the wrong side, and only the other side's pose then shows the cut. Not in
-        # the restart after a leg's crop: the scan's top is then where the crop cut it
+        # the restart after a leg's crop: the scan's top is then where the crop cut it. Up
+        # comes from the template's foot frame, so a template without its landmarks is not cut
         rounds, low_tried, before = 0, False, None
         while rounds < CUT_ROUNDS:
             found = None
             for side in sorted(poses, key=lambda m: m != mirrored):      # the chosen side first
-                Ms, Ts = (MIRROR if side else np.eye(3)), poses[side]
+                Ms, Ts = (MIRROR if side else np.eye(3)), poses[side][0]
                 found = find_cut(Vn @ Ms.T, names, Ln @ Ms.T, Ts.inverse().apply(Xn), FX,
                                  None if scan_normals is None else scan_normals @ Ts.R)
                 if found is not None:
                     break
             if found is None:
-                if cut is None and not low_tried and set(FRAME_NEEDS) <= set(names):
+                if cut is None and not low_tried:
                     # no pose shows a cut, but the fit is poor: a scan cut so low that the
                     # template's ankle turned the pose on both sides shows its cut from the
                     # pose of the template's lowest part (core.ankle_cut.MISPOSED)
                     low_tried = True
-                    if symmetric_fit_score(T.apply(Vw[even_subsample(Vw, 1500, rng)]), Xn) > MISPOSED:
+                    if poses[mirrored][1] > MISPOSED:
                         # kept to go back to: a cut seen only from there must end in a good fit
                         before = (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
                                   mirrored, margin, sigma2)
@@ -354,17 +351,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                                        polish, poses)
         if cut is not None and before is not None:
             # seen only from the low part's pose: kept when the fit below the cut is good (a
-            # scan missing its forefoot fits poorly too, and its planar end is no ankle cut)
-            Vc = (Vn @ (MIRROR if mirrored else np.eye(3)).T)[cut.template_kept]
-            if symmetric_fit_score(T.apply(Vc[even_subsample(Vc, 1500, rng)]), Xn) > MISPOSED:
+            # scan missing its forefoot fits poorly too, and its planar end is no ankle cut);
+            # poses are the last rigid stage's, on the template below the cut
+            if poses[mirrored][1] > MISPOSED:
                 (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
                  sigma2) = before
                 cut, capped = None, False
         if cut is not None:
-            M = MIRROR if mirrored else np.eye(3)
-            Vw, Lw = Vn @ M.T, Ln @ M.T
-            Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
-            Xw = T.inverse().apply(Xn)
+            M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     fitted = None if cut is None else cut.template_kept     # template vertices in the data terms
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
@@ -462,7 +456,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
             T, score = _icp_baseline(Xn, Vs, rng)
-            fits[mirrored] = (np.array([score / 0.006, 0.0, 0.0]), T, None)
+            fits[mirrored] = (np.array([score / 0.006, 0.0, 0.0]), T, None, score)
             continue
         rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
                               scale_bounds=opts.scale_bounds)
@@ -472,21 +466,24 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
         T, _, _ = icp_scaled(Xn, Vp, rig.transform, max_iter=10, trim=0.9, tol=1e-5,
                              scale_bounds=opts.scale_bounds, tree=tree_x)
         votes = [rig.cpd.objective / 0.3]
+        Y = T.apply(Vp)
+        score = (symmetric_fit_score(Y, Xn, tree_x=tree_x, X_rev=Xr)
+                 if len(sides) == 2 or poses is not None else None)
         if len(sides) == 2:
-            Y = T.apply(Vp)
             A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6, tree_x=tree_x,
                                      X_rev=Xr)
-            votes += [symmetric_fit_score(Y, Xn, tree_x=tree_x, X_rev=Xr) / 0.006,
+            votes += [score / 0.006,
                       symmetric_fit_score(A.apply(Y), Xn, tree_x=tree_x, X_rev=Xr) / 0.005]
-        fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2)
+        fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2, score)
     if len(fits) == 2:
         gap = float(np.sum(fits[True][0] - fits[False][0]))     # > 0: the mirror fits worse
         mirrored, margin = gap < 0, abs(gap)
     else:
         mirrored, margin = sides[0], float("nan")
-    _, T, sigma2 = fits[mirrored]
-    if poses is not None:                # poses: filled with {mirrored?: T} of every side fitted
-        poses.update({m: f[1] for m, f in fits.items()})
+    _, T, sigma2, _ = fits[mirrored]
+    if poses is not None:
+        # poses: filled with {mirrored?: (T, its trimmed symmetric distance to the scan)}
+        poses.update({m: (f[1], f[3]) for m, f in fits.items()})
     return T, mirrored, margin, sigma2
 
 
@@ -504,6 +501,15 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
     return thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
+
+
+def _working_frame(Vn, Ln, F, Xn, T, mirrored):
+    """(M, template, landmarks, faces, scan) in the working frame: the template's normalised
+    frame, mirrored (M) if so decided. The scan comes to the template, so every setting
+    after the rigid stage means the same for any scan."""
+    M = MIRROR if mirrored else np.eye(3)
+    Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
+    return M, Vn @ M.T, Ln @ M.T, Fw, T.inverse().apply(Xn)
 
 
 def _left_out(keep, X, FX, X_all, FX_all, idx_all, normals):
