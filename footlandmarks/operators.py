@@ -221,7 +221,8 @@ def _write_result(target, t, X, FX, result, collection_name, spread, quality) ->
     fit = convert.add_fit_object(f"{t.name}_fit_{target.name}", t.vertices, result.deformed_vertices,
                                  t.faces, col)
     summary = result.summary()
-    for key in ("iterations", "energy", "fit_residual", "coverage", "scale", "seconds", "side_margin"):
+    for key in ("iterations", "energy", "fit_residual", "coverage", "scale", "seconds", "side_margin",
+                "bending"):
         fit["footlandmarks_" + key] = float(summary[key])
     fit["footlandmarks_side"] = summary["side"]
     for name, m in result.measurements.items():

@@ -14,6 +14,7 @@ through the same inputs and the same result type.
 """
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 
@@ -42,6 +43,10 @@ from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 
 METHODS = ("graph", "icp", "cpd")
 CUT_ROUNDS = 3                        # rigid stages run again below a scan's ankle cut, at most
+ONE_SIDED_POSES = 8                   # one-sided scans: rigid poses refined and ranked by the
+                                      # graph's bending (4: 4 of 40 soles on the wrong side, 8: 1)
+BENDING_SIDE = 0.25                   # one-sided scans: the other side bending this much more
+                                      # (relative) is a side score of 1
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
 POLISH_SCAN_POINTS = 8000             # scan points pairing scan -> template in the ICP polishes and
                                       # side scores: a uniform subset of a denser scan (a 30k-point
@@ -84,6 +89,8 @@ class Result:
     feet_in_scan: int = 1                    # 2: two feet were found in the scan and these
                                              # landmarks are one's (other_foot=True: the other's);
                                              # 1 otherwise, also with split_two_feet=False
+    bending: float = float("nan")            # how far the graph bent the template to fit
+                                             # (diagnostics.bending; nan for the baselines)
 
     @property
     def landmarks(self) -> dict:
@@ -104,7 +111,7 @@ class Result:
                 "side_margin": self.side_margin, "iterations": self.iterations,
                 "energy": self.energy, "fit_residual": self.fit_residual, "coverage": self.coverage,
                 "scale": self.scale, "seconds": self.seconds, "feet_in_scan": self.feet_in_scan,
-                "warnings": list(self.warnings)}
+                "bending": self.bending, "warnings": list(self.warnings)}
 
 
 def predict_landmarks(template_vertices, template_landmarks, target_points, *,
@@ -247,8 +254,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     # the scan points pairing scan -> template in the polishes: one set, the same points in
     # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
     polish = _polish_index(len(X), rng) if method != "icp" and not one_sided else None
+    candidates = []                    # one-sided: the rigid poses the graph's fit decides among
     if one_sided:
-        T, mirrored, margin, sigma2 = _one_sided_stage(Xn, Vn, opts, rng)
+        T, mirrored, margin, sigma2, candidates = _one_sided_stage(Xn, Vn, opts, rng)
     else:
         poses = {}                     # each side's pose, for the ankle-cut check below
         T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng, polish, poses)
@@ -360,6 +368,12 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         if cut is not None:
             M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     fitted = None if cut is None else cut.template_kept     # template vertices in the data terms
+    graph_fit = None
+    if len(candidates) > 1 and opts.pick_by_bending:
+        graph_fit, T, mirrored, margin = _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals,
+                                                          opts, rng_surface, rng_fit, report,
+                                                          timings)
+        M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
@@ -367,7 +381,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                  normals=None if scan_normals is None else scan_normals @ T.R)
 
     affine_world = None
-    energy, trace, iterations = float("nan"), [], 0
+    energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
     Y, LY = Vw, Lw
     if method == "graph":
         # a global affine polish would squash a whole template into a one-sided scan
@@ -380,10 +394,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             affine_world = W4 @ A4 @ np.linalg.inv(W4)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
-        Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings, one_sided,
-                                            fitted)
-        timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
+        if graph_fit is not None:               # fitted already, from each pose
+            Yd, LYd, fit_pts, tr, target = graph_fit
+        else:
+            Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings,
+                                                one_sided, fitted)
+            timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
         energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
+        bending = tr.bending
     elif method == "cpd":
         t = time.perf_counter()
         report(0.2, "non-rigid CPD")
@@ -402,6 +420,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         LYd = snap(LYd, target, Xw, FX)
     diag = diagnostics(LYd, fit_pts, target, Xw, FX)
     diag["stretch"] = stretch(Vw, Yd)
+    diag["bending"] = bending
     warnings = fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
     if floor_share:
@@ -431,7 +450,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         energy=float(energy), energy_trace=[float(e) for e in trace],
         seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
         warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit),
-        scan_kept=None if len(idx_all) == n_in else _mask(n_in, idx_all), stretch=diag["stretch"])
+        scan_kept=None if len(idx_all) == n_in else _mask(n_in, idx_all), stretch=diag["stretch"],
+        bending=float(bending))
 
 
 # ----------------------------------------------------------------------------- stages
@@ -554,9 +574,45 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
     """The rigid stage for a scan that saw one side only (core.partial)."""
     sides = _sides(opts)
     fit = align_one_sided(Xn, Vn, rng, sides=sides, n_roll=opts.n_roll, w=opts.cpd_w,
-                          scale_bounds=ONE_SIDED_SCALE)
+                          scale_bounds=ONE_SIDED_SCALE,
+                          keep=ONE_SIDED_POSES if opts.pick_by_bending else 4)
     margin = fit.margin if len(sides) == 2 else float("nan")
-    return fit.transform, fit.mirrored, margin, None
+    return fit.transform, fit.mirrored, margin, None, [(T, m) for _, m, T in fit.candidates]
+
+
+def _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surface, rng_fit,
+                     report, timings):
+    """The graph's fit from the rigid pose of a one-sided scan that bends the template least
+    ((Yd, LYd, fit points, trace, target), T, mirrored, side margin). On a sole the rigid
+    stage's slab distances barely tell the sides apart (the wrong side often fits closer),
+    but fitting the wrong side, or a pose turned on the sole, takes far more bending
+    (docs/method-notes.md). The poses are ranked by the bending of the stiff stages alone
+    (on the coarse points: a fifth of a fit's time); only the best is fitted to the end.
+    Every fit draws the same subsets."""
+    t, graph_s, n = time.perf_counter(), 0.0, len(candidates)
+    stiff = opts.replace(stiffness_schedule=opts.stiffness_schedule[:max(1, opts.coarse_stages)])
+
+    def fit(T, mirrored, options, step):
+        nonlocal graph_s
+        _, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
+        target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points,
+                                     rng=copy.deepcopy(rng_surface),
+                                     normals=None if scan_normals is None else scan_normals @ T.R)
+        out = _graph_stage(Vw, Lw, Fw, target, options, copy.deepcopy(rng_fit), step, timings, True)
+        graph_s += timings["graph"]
+        return (*out, target)
+
+    ranked = []
+    for i, (T, mirrored) in enumerate(candidates):
+        step = (lambda i: lambda f, st: report(0.1 + 0.4 * (i + f) / n, f"pose {i + 1} of {n}"))(i)
+        ranked.append((fit(T, mirrored, stiff, step)[3].bending, mirrored, T))
+    ranked.sort(key=lambda r: r[0])
+    bend, mirrored, T = ranked[0]
+    other = [r[0] for r in ranked if r[1] != mirrored]
+    margin = (other[0] / bend - 1.0) / BENDING_SIDE if other and opts.side == "auto" else float("nan")
+    out = fit(T, mirrored, opts, lambda f, st: report(0.5 + 0.45 * f, st))
+    timings["graph"], timings["nonrigid"] = graph_s, time.perf_counter() - t - graph_s
+    return out, T, mirrored, margin
 
 
 def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None):

@@ -68,6 +68,12 @@ def fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, 
         out.append(f"the fit stretched the template {hi_s if hi_s > STRETCH_LIMITS[1] else lo_s:.1f}x "
                    "along one axis: two feet side by side (touching?), or not a foot? Check the fit "
                    "before trusting the landmarks")
+    bent = diag.get("bending", float("nan"))
+    if opts.max_bending is not None and bent > opts.max_bending:
+        out.append(f"the fit had to bend the template far more than fits of feet do (bending "
+                   f"{bent:.2f}, whole feet up to about 0.1): the pose is likely wrong (turned end "
+                   "to end or onto its side), or the template does not match this scan. Check the "
+                   "fit before trusting the landmarks")
     if diag["residual"] > 4.0 * diag["spacing"] + 0.004:
         out.append(f"the fit looks poor: median distance to the scan {diag['residual'] * unit:.3g} "
                    "(scan units), far above the scan's point spacing")

@@ -66,6 +66,11 @@ class Options:
                                       # map close to the rigid one (30 scored 3.18 mm, 10: 3.00)
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
                                       # keeps a partial scan from shrinking the template
+    max_bending: float | None = 0.2   # warn when the fit bent the template more than this
+                                      # (Result.bending; feet <= ~0.1, a pose turned end to end
+                                      # 0.23-0.27; None = never; the paper's fits bend 0.4-1.3)
+    pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
+                                      # best rigid poses, and the least bent fit kept (ours)
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
     # --- output
     snap_landmarks: bool = False      # project each landmark onto the scan surface
@@ -80,7 +85,7 @@ class Options:
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
-                       coarse_stages=0, tol=2e-4,
+                       pick_by_bending=False, max_bending=None, coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
 
@@ -135,6 +140,8 @@ class Options:
             problems.append("one_sided must be 'auto', 'on' or 'off'")
         if self.template_side not in (None, "left", "right"):
             problems.append("template_side must be 'left', 'right' or None")
+        if self.max_bending is not None and not self.max_bending > 0:
+            problems.append("max_bending must be positive (or None: never warn)")
         if self.scale_bounds is not None and not (
                 len(self.scale_bounds) == 2 and 0 < self.scale_bounds[0] < self.scale_bounds[1]):
             problems.append("scale_bounds must be None or (low, high) with 0 < low < high")

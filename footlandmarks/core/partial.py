@@ -142,6 +142,8 @@ class OneSidedFit:
     mirrored: bool
     score: float               # trimmed symmetric scan-slab distance (normalised units)
     margin: float              # best other-side score minus this one, in side-vote units
+    candidates: list = None    # the refined (score, mirrored, transform), best first; the
+                               # other side's best is among them when both sides were fitted
 
 
 def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *, sides=(False, True),
@@ -177,6 +179,13 @@ def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *,
         refined.append((sc, mirrored, T))
     refined.sort(key=lambda c: c[0])
     sc, mirrored, T = refined[0]
-    other = [c[0] for c in refined if c[1] != mirrored] or [c[0] for c in cands if c[1] != mirrored]
+    if len(sides) == 2 and all(c[1] == mirrored for c in refined):
+        # the other side's best, refined too: the graph's fit may still prefer it
+        _, m2, sign, T2 = next(c for c in cands if c[1] != mirrored)
+        Vs = Vn @ MIRROR.T if m2 else Vn
+        T2, sc2 = icp_to_slab(Xd, Vs[even_subsample(Vs, 5000, rng)], T2, slab, sign, iters=25,
+                              scale_bounds=scale_bounds)
+        refined.append((sc2, m2, T2))
+    other = [c[0] for c in refined if c[1] != mirrored]
     margin = (min(other) - sc) / 0.002 if other else float("nan")
-    return OneSidedFit(T, mirrored, sc, margin)
+    return OneSidedFit(T, mirrored, sc, margin, refined)

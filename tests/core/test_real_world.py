@@ -186,6 +186,36 @@ def test_sole_only_scan_is_aligned_to_the_templates_sole(template_2k, standard_d
     assert any("one_sided is off" in w for w in off.warnings)
 
 
+def test_a_sole_gets_its_side_from_the_pose_that_bends_the_template_least(template_5k,
+                                                                           standard_dir):
+    """case_010's bottom 3 cm: the rigid stage's slab distance preferred the mirror image
+    (46 mm off, side score 0.18); the graph fitted from each of the best rigid poses bends
+    the template far less on the right side, and that fit is kept."""
+    V, F, lm = template_5k
+    X, truth = sole_only(standard_dir, "case_010", lm)
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    assert r.side == "same" and any("one-sided" in w for w in r.warnings)
+    assert landmark_error(r.landmarks, truth, 1000.0)[0] < 12.0          # 8.2 mm
+    old = predict_landmarks(V, lm, X, template_faces=F, pick_by_bending=False)
+    assert old.side == "mirrored" and old.bending > r.bending            # 0.120 against 0.098
+
+
+def test_bending_tells_a_wrong_pose_and_warns_past_its_limit(template_2k, standard_dir):
+    """Result.bending: fitted onto the wrong side (the mirror image of the right pose) the
+    graph bends the template about three times as much as on the right one; past
+    max_bending the result says so."""
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_002")
+    right = predict_landmarks(V, lm, m.vertices, template_faces=F, **FAST)
+    wrong = predict_landmarks(V, lm, m.vertices, template_faces=F, side="mirrored", **FAST)
+    assert 0.0 < right.bending < 0.1 and wrong.bending > 2.0 * right.bending
+    assert not any("bend the template" in w for w in right.warnings)
+    flagged = predict_landmarks(V, lm, m.vertices, template_faces=F, max_bending=right.bending / 2,
+                                **FAST)
+    assert any("bend the template" in w for w in flagged.warnings)
+    assert np.isnan(predict_landmarks(V, lm, m.vertices, template_faces=F, method="icp").bending)
+
+
 def test_real_left_and_right_scans_agree(data_dir):
     """The two real scans of one person: each gets its side, and the right foot's landmarks,
     mirrored onto the left foot, land where the left foot's own are. The real scans are cut
