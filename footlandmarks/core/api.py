@@ -90,7 +90,8 @@ class Result:
                                              # landmarks are one's (other_foot=True: the other's);
                                              # 1 otherwise, also with split_two_feet=False
     bending: float = float("nan")            # how far the graph bent the template to fit
-                                             # (diagnostics.bending; nan for the baselines)
+                                             # (registration.FitTrace.bending: whole feet
+                                             # 0.03-0.09; nan for the baselines)
 
     @property
     def landmarks(self) -> dict:
@@ -575,7 +576,8 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
     sides = _sides(opts)
     fit = align_one_sided(Xn, Vn, rng, sides=sides, n_roll=opts.n_roll, w=opts.cpd_w,
                           scale_bounds=ONE_SIDED_SCALE,
-                          keep=ONE_SIDED_POSES if opts.pick_by_bending else 4)
+                          keep=ONE_SIDED_POSES if opts.pick_by_bending else 4,
+                          refine_other=opts.pick_by_bending)
     margin = fit.margin if len(sides) == 2 else float("nan")
     return fit.transform, fit.mirrored, margin, None, [(T, m) for _, m, T in fit.candidates]
 
@@ -587,8 +589,8 @@ def _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surf
     stage's slab distances barely tell the sides apart (the wrong side often fits closer),
     but fitting the wrong side, or a pose turned on the sole, takes far more bending
     (docs/method-notes.md). The poses are ranked by the bending of the stiff stages alone
-    (on the coarse points: a fifth of a fit's time); only the best is fitted to the end.
-    Every fit draws the same subsets."""
+    (on the coarse points; cut to 6 iterations they ranked 4 of 40 soles wrong again);
+    only the best is fitted to the end. Every fit draws the same subsets."""
     t, graph_s, n = time.perf_counter(), 0.0, len(candidates)
     stiff = opts.replace(stiffness_schedule=opts.stiffness_schedule[:max(1, opts.coarse_stages)])
 

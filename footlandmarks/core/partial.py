@@ -142,13 +142,13 @@ class OneSidedFit:
     mirrored: bool
     score: float               # trimmed symmetric scan-slab distance (normalised units)
     margin: float              # best other-side score minus this one, in side-vote units
-    candidates: list = None    # the refined (score, mirrored, transform), best first; the
-                               # other side's best is among them when both sides were fitted
+    candidates: list | None = None  # the refined (score, mirrored, transform), best first;
+                               # with refine_other, the other side's best is among them
 
 
 def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *, sides=(False, True),
                     n_roll: int = 4, w: float = 0.1, keep: int = 4,
-                    scale_bounds=ONE_SIDED_SCALE) -> OneSidedFit:
+                    scale_bounds=ONE_SIDED_SCALE, refine_other: bool = False) -> OneSidedFit:
     """Best (pose, mirrored) of the template Vn onto a one-sided scan Xn, both normalised.
 
     The scale is left freer than for whole feet: a slab's length (toes may rise
@@ -179,13 +179,13 @@ def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *,
         refined.append((sc, mirrored, T))
     refined.sort(key=lambda c: c[0])
     sc, mirrored, T = refined[0]
-    if len(sides) == 2 and all(c[1] == mirrored for c in refined):
+    if refine_other and len(sides) == 2 and all(c[1] == mirrored for c in refined):
         # the other side's best, refined too: the graph's fit may still prefer it
         _, m2, sign, T2 = next(c for c in cands if c[1] != mirrored)
         Vs = Vn @ MIRROR.T if m2 else Vn
         T2, sc2 = icp_to_slab(Xd, Vs[even_subsample(Vs, 5000, rng)], T2, slab, sign, iters=25,
                               scale_bounds=scale_bounds)
         refined.append((sc2, m2, T2))
-    other = [c[0] for c in refined if c[1] != mirrored]
+    other = [c[0] for c in refined if c[1] != mirrored] or [c[0] for c in cands if c[1] != mirrored]
     margin = (min(other) - sc) / 0.002 if other else float("nan")
     return OneSidedFit(T, mirrored, sc, margin, refined)

@@ -41,7 +41,8 @@ class FitTrace:
     stage_iterations: list = field(default_factory=list)
     nu: float | None = None                           # last robust kernel scale
     bending: float = float("nan")                     # the last stage's E_smooth over the sum of
-                                                      # squared edge lengths (diagnostics.bending)
+                                                      # squared edge lengths: independent of units
+                                                      # and node count (a wrong pose bends more)
 
 
 def blended_normals(N: np.ndarray, RW: np.ndarray) -> np.ndarray:
