@@ -68,7 +68,9 @@ class Options:
                                       # keeps a partial scan from shrinking the template
     max_bending: float | None = 0.2   # warn when the fit bent the template more than this
                                       # (Result.bending; feet <= ~0.1, a pose turned end to end
-                                      # 0.23-0.27; None = never; the paper's fits bend 0.4-1.3)
+                                      # 0.23-0.27; None = never). Measured for these smoothness
+                                      # settings: one stiffness stage bends whole feet up to 0.23,
+                                      # graph_neighbors=10 up to 0.12, the paper 0.4-1.3
     pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
                                       # best rigid poses, and the least bent fit kept (ours)
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
