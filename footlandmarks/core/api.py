@@ -255,7 +255,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     # the scan points pairing scan -> template in the polishes: one set, the same points in
     # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
     polish = _polish_index(len(X), rng) if method != "icp" and not one_sided else None
-    candidates = []                    # one-sided: the rigid poses the graph's fit decides among
+    candidates = []                    # one-sided, pick_by_bending: the rigid poses the graph's
+                                       # fit decides among
     if one_sided:
         T, mirrored, margin, sigma2, candidates = _one_sided_stage(Xn, Vn, opts, rng)
     else:
@@ -370,7 +371,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     fitted = None if cut is None else cut.template_kept     # template vertices in the data terms
     graph_fit = None
-    if len(candidates) > 1 and opts.pick_by_bending:
+    if len(candidates) > 1:
         graph_fit, T, mirrored, margin = _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals,
                                                           opts, rng_surface, rng_fit, report,
                                                           timings)
@@ -378,8 +379,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
-    target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points, rng=rng_surface,
-                                 normals=None if scan_normals is None else scan_normals @ T.R)
+    target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
+        Xw, FX, max_pull=opts.max_reverse_points, rng=rng_surface,
+        normals=None if scan_normals is None else scan_normals @ T.R)
 
     affine_world = None
     energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
@@ -396,7 +398,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         if graph_fit is not None:               # fitted already, from each pose
-            Yd, LYd, fit_pts, tr, target = graph_fit
+            Yd, LYd, fit_pts, tr, _ = graph_fit
         else:
             Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings,
                                                 one_sided, fitted)
@@ -579,7 +581,8 @@ def _one_sided_stage(Xn, Vn, opts: Options, rng):
                           keep=ONE_SIDED_POSES if opts.pick_by_bending else 4,
                           refine_other=opts.pick_by_bending)
     margin = fit.margin if len(sides) == 2 else float("nan")
-    return fit.transform, fit.mirrored, margin, None, [(T, m) for _, m, T in fit.candidates]
+    poses = [(T, m) for _, m, T in fit.candidates] if opts.pick_by_bending else []
+    return fit.transform, fit.mirrored, margin, None, poses
 
 
 def _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surface, rng_fit,

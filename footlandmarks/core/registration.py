@@ -34,7 +34,6 @@ class Stage:
 class FitTrace:
     energy: list = field(default_factory=list)        # E_total at the end of each stage
     smooth: list = field(default_factory=list)        # its E_smooth
-    align: list = field(default_factory=list)         # its E_align (without alpha)
     residual: list = field(default_factory=list)      # mean forward distance at each iteration
     movement: list = field(default_factory=list)      # largest point movement at each iteration
     iterations: int = 0
@@ -103,10 +102,9 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
             if trace.movement[-1] < tol:
                 break
         # the energy the solver minimised, for this stage's last correspondences
-        e_total, e_smooth, e_align = solver.energy(R, T, c, rho, alpha, Vd)
+        e_total, e_smooth, _ = solver.energy(R, T, c, rho, alpha, Vd)
         trace.energy.append(e_total)
         trace.smooth.append(e_smooth)
-        trace.align.append(e_align)
         trace.stage_iterations.append(n_it)
     if trace.smooth:
         trace.bending = trace.smooth[-1] / float(np.sum(solver.e * solver.e))
