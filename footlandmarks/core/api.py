@@ -45,6 +45,9 @@ METHODS = ("graph", "icp", "cpd")
 CUT_ROUNDS = 3                        # rigid stages run again below a scan's ankle cut, at most
 ONE_SIDED_POSES = 8                   # one-sided scans: rigid poses refined and ranked by the
                                       # graph's bending (4: 4 of 40 soles on the wrong side, 8: 1)
+PRUNE_BENDING = 2.5                   # one-sided scans: a pose bending this many times the least
+                                      # after the first stiff stage is not ranked further (of 57
+                                      # soles' winners the most was 1.8; about 2-3 of 8 go on)
 BENDING_SIDE = 0.25                   # one-sided scans: the other side bending this much more
                                       # (relative) is a side score of 1
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
@@ -592,32 +595,45 @@ def _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surf
     stage's slab distances barely tell the sides apart (the wrong side often fits closer),
     but fitting the wrong side, or a pose turned on the sole, takes far more bending
     (docs/method-notes.md). The poses are ranked by the bending of the stiff stages alone
-    (on the coarse points; cut to 6 iterations they ranked 4 of 40 soles wrong again);
-    only the best is fitted to the end. Every fit draws the same subsets."""
+    (on the coarse points; cut to 6 iterations they ranked 4 of 40 soles wrong again); after
+    each stiff stage but the last, poses bending PRUNE_BENDING times the least are dropped
+    (the other side's least bent stays, for the side score), and the best goes on from the
+    last stiff stage to the end. Every pose's fit draws the same subsets."""
     t, graph_s, n = time.perf_counter(), 0.0, len(candidates)
-    stiff = opts.replace(stiffness_schedule=opts.stiffness_schedule[:max(1, opts.coarse_stages)])
-
-    def fit(T, mirrored, options, step):
-        nonlocal graph_s
+    n_stiff = max(1, opts.coarse_stages)
+    poses = []
+    for i, (T, mirrored) in enumerate(candidates):
+        report(0.1 + 0.1 * i / n, f"pose {i + 1} of {n}")
         _, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
         target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points,
                                      rng=copy.deepcopy(rng_surface),
                                      normals=None if scan_normals is None else scan_normals @ T.R)
-        out = _graph_stage(Vw, Lw, Fw, target, options, copy.deepcopy(rng_fit), step, timings, True)
+        p = _graph_problem(Vw, Fw, target, opts, copy.deepcopy(rng_fit), lambda f, st: None, timings,
+                           True)
         graph_s += timings["graph"]
-        return (*out, target)
-
-    ranked = []
-    for i, (T, mirrored) in enumerate(candidates):
-        step = (lambda i: lambda f, st: report(0.1 + 0.4 * (i + f) / n, f"pose {i + 1} of {n}"))(i)
-        ranked.append((fit(T, mirrored, stiff, step)[3].bending, mirrored, T))
-    ranked.sort(key=lambda r: r[0])
-    bend, mirrored, T = ranked[0]
-    other = [r[0] for r in ranked if r[1] != mirrored]
+        poses.append(dict(mirrored=mirrored, T=T, Vw=Vw, Lw=Lw, target=target, problem=p, state=None))
+    alive = list(range(n))
+    for s in range(n_stiff):
+        for k, i in enumerate(alive):
+            q = poses[i]
+            report(0.2 + 0.3 * (s + k / len(alive)) / n_stiff, f"pose {i + 1} of {n}")
+            q["state"] = _fit_problem(q["problem"], q["Vw"], q["target"], opts, lambda f, st: None,
+                                      first=s, last=s + 1, start=q["state"])
+        alive.sort(key=lambda i: (poses[i]["state"][2].bending, i))
+        if s < n_stiff - 1:
+            least = poses[alive[0]]["state"][2].bending
+            other = [i for i in alive if poses[i]["mirrored"] != poses[alive[0]]["mirrored"]][:1]
+            alive = [i for i in alive
+                     if poses[i]["state"][2].bending <= PRUNE_BENDING * least or i in other]
+    best = poses[alive[0]]
+    bend = best["state"][2].bending
+    other = [poses[i]["state"][2].bending for i in alive if poses[i]["mirrored"] != best["mirrored"]]
     margin = (other[0] / bend - 1.0) / BENDING_SIDE if other and opts.side == "auto" else float("nan")
-    out = fit(T, mirrored, opts, lambda f, st: report(0.5 + 0.45 * f, st))
+    R, Tn, tr = _fit_problem(best["problem"], best["Vw"], best["target"], opts,
+                             lambda f, st: report(0.5 + 0.45 * f, st), first=n_stiff, start=best["state"])
     timings["graph"], timings["nonrigid"] = graph_s, time.perf_counter() - t - graph_s
-    return out, T, mirrored, margin
+    return ((*_moved(best["problem"], best["Vw"], best["Lw"], R, Tn), tr, best["target"]), best["T"],
+            best["mirrored"], margin)
 
 
 def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None):
@@ -640,11 +656,23 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitte
     return aff.apply(Vw), aff.apply(Lw), A4
 
 
-def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
-                 fitted=None):
-    """Build the deformation graph on the (aligned) template and fit it; returns the moved
-    template, moved landmarks, the fitted points and the fit trace. fitted: which template
-    vertices the data terms see (None: all); the graph covers and moves every one."""
+@dataclass
+class _GraphProblem:
+    """A graph fit set up on the aligned template: the graph, the template vertices in the
+    data terms (Z-ordered), their normals, and the coarse subset (indices into fit_idx) the
+    stiff stages fit; fitting its stages in two calls gives what one call gives."""
+
+    graph: object
+    fit_idx: np.ndarray
+    N: np.ndarray
+    coarse: np.ndarray | None
+
+
+def _graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
+                   fitted=None) -> _GraphProblem:
+    """Build the deformation graph on the (aligned) template Y and pick the points it is fitted
+    with; orients a point-cloud target's normals. fitted: which template vertices the data
+    terms see (None: all); the graph covers and moves every one."""
     t = time.perf_counter()
     report(0.15, "deformation graph")
     # nodes come from at most 10k evenly spread vertices: the same cover, less work at 44k
@@ -674,11 +702,33 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
     fit_idx = fit_idx[order]
     if coarse is not None:
         coarse = np.sort(rank[coarse])
-    R, Tn, tr, _ = fit_graph(graph, Y[fit_idx], N[fit_idx], target, _stages(opts, coarse), tol=opts.tol,
-                             progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"))
-    Yd = deform(Y, graph.blend(Y), graph.nodes, R, Tn)
-    LYd = deform(LY, graph.blend(LY), graph.nodes, R, Tn)
-    return Yd, LYd, Yd[fit_idx], tr
+    return _GraphProblem(graph, fit_idx, N[fit_idx], coarse)
+
+
+def _fit_problem(p: _GraphProblem, Y, target, opts: Options, report, first=0, last=None, start=None):
+    """Fit stages first..last (exclusive; None = to the end) of the schedule; start: the
+    (R, T, trace) the stages before first left. Returns (R, T, trace)."""
+    stages = _stages(opts, p.coarse)[first:last]
+    if not stages and start is not None:
+        return start
+    R, T, tr, _ = fit_graph(p.graph, Y[p.fit_idx], p.N, target, stages, tol=opts.tol,
+                            progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"), start=start)
+    return R, T, tr
+
+
+def _moved(p: _GraphProblem, Y, LY, R, T):
+    """The template and its landmarks moved by the fitted graph, and the moved fitted points."""
+    Yd = deform(Y, p.graph.blend(Y), p.graph.nodes, R, T)
+    return Yd, deform(LY, p.graph.blend(LY), p.graph.nodes, R, T), Yd[p.fit_idx]
+
+
+def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
+                 fitted=None):
+    """Build the deformation graph on the (aligned) template and fit it; returns the moved
+    template, moved landmarks, the fitted points and the fit trace."""
+    p = _graph_problem(Y, Fw, target, opts, rng, report, timings, one_sided, fitted)
+    R, T, tr = _fit_problem(p, Y, target, opts, report)
+    return (*_moved(p, Y, LY, R, T), tr)
 
 
 def _stages(opts: Options, coarse=None) -> list[Stage]:

@@ -7,6 +7,7 @@ frame (template scaled to unit bounding-box diagonal after the rigid stage).
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,11 +54,14 @@ def blended_normals(N: np.ndarray, RW: np.ndarray) -> np.ndarray:
 
 
 def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, target: TargetSurface,
-              stages: list[Stage], tol: float = 1e-5, progress=None):
+              stages: list[Stage], tol: float = 1e-5, progress=None, start=None):
     """Fit node rotations and translations so the deformed V matches the target.
 
     V: template points in the fit (normalised frame); N their unit normals or None.
     tol: a stage ends when no point moved more than tol (unit-diagonal frame) in an iteration.
+    start: (R, T, trace) of an earlier call on the same graph, points and target, to go on
+    from (the next stages); the result equals one call with both calls' stages. The earlier
+    arrays and trace are left as they were.
     Returns (R, T, trace, solver).
     """
     solvers = {}
@@ -71,11 +75,13 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
         return solvers[key]
 
     K = graph.n_nodes
-    R = np.tile(np.eye(3), (K, 1, 1))
-    T = np.zeros((K, 3))
-    trace = FitTrace()
+    if start is None:
+        R, T, trace = np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3)), FitTrace()
+    else:
+        R, T, trace = start[0].copy(), start[1].copy(), copy.deepcopy(start[2])
     total = sum(s.iterations for s in stages)
     done = 0
+    solver = None
     for stage in stages:
         solver, Ns = solver_for(stage.points)
         alpha = stage.alpha * len(V) / len(solver.V)
@@ -106,6 +112,6 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
         trace.energy.append(e_total)
         trace.smooth.append(e_smooth)
         trace.stage_iterations.append(n_it)
-    if trace.smooth:
+    if solver is not None:
         trace.bending = trace.smooth[-1] / float(np.sum(solver.e * solver.e))
     return R, T, trace, solver

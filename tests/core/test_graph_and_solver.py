@@ -220,3 +220,31 @@ def test_mesh_surface_samples_lie_on_the_mesh_evenly_by_area():
     assert all(abs(c - 1000) < 120 for c in counts)
     assert np.allclose(np.linalg.norm(N, axis=1), 1.0)
     assert (np.einsum("ij,ij->i", N, P - 0.5) > 0).all()          # outward
+
+
+def test_a_fit_resumed_between_stages_equals_one_fit_of_all_stages(template_2k):
+    # the sole's pose ranking fits the stiff stages of each pose and resumes only the best
+    # one: resuming must give exactly the fit in one go, and leave the first call's state alone
+    from footlandmarks.core.correspondences import Matching, TargetSurface
+    from footlandmarks.core.registration import Stage, fit_graph
+    V, F = template_2k[0], template_2k[1]
+    V = (V - V.mean(0)) / np.linalg.norm(np.ptp(V, axis=0))
+    X = V @ rotation_about([0, 0, 1], 0.05).T * [1.05, 0.97, 1.0] + 0.01
+    target = TargetSurface.build(X, F)
+    N = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    g = build_graph(V, n_nodes=60, k=6, neighbors=12, rng=np.random.default_rng(1), weighting="sumner")
+    m = Matching(tangential=0.1, reverse=1.0)
+    coarse = np.arange(0, len(V), 3)
+    stages = [Stage(2.0, 6, m, True, points=coarse), Stage(50.0, 3, m, True), Stage(500.0, 3, m, True)]
+    R1, T1, tr1, _ = fit_graph(g, V, N, target, stages, tol=1e-9)
+    Ra, Ta, tra, _ = fit_graph(g, V, N, target, stages[:1], tol=1e-9)
+    kept = (Ra.copy(), Ta.copy(), list(tra.energy), tra.bending)
+    R2, T2, tr2, _ = fit_graph(g, V, N, target, stages[1:], tol=1e-9, start=(Ra, Ta, tra))
+    np.testing.assert_array_equal(R2, R1)
+    np.testing.assert_array_equal(T2, T1)
+    assert tr2.energy == tr1.energy and tr2.stage_iterations == tr1.stage_iterations
+    assert tr2.iterations == tr1.iterations and tr2.bending == tr1.bending
+    assert np.abs(T1).max() > 1e-3                  # it did move
+    np.testing.assert_array_equal(Ra, kept[0])
+    np.testing.assert_array_equal(Ta, kept[1])
+    assert tra.energy == kept[2] and tra.bending == kept[3] and len(tra.energy) == 1

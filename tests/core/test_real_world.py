@@ -200,6 +200,25 @@ def test_a_sole_gets_its_side_from_the_pose_that_bends_the_template_least(templa
     assert old.side == "mirrored" and old.bending > r.bending            # 0.120 against 0.098
 
 
+def test_dropping_poses_after_the_first_stiff_stage_keeps_the_sole_s_answer(template_5k,
+                                                                            standard_dir,
+                                                                            monkeypatch):
+    """The pose ranking drops poses bending PRUNE_BENDING times the least after the first
+    stiff stage. On case_010's sole the first stage's least bent pose is not the winner (the
+    second's is, at 1.4 times the first's least): ranked without dropping any, the answer is
+    the same; dropping all but the least bent and the other side's best, it is not."""
+    from footlandmarks.core import api
+    V, F, lm = template_5k
+    X, _ = sole_only(standard_dir, "case_010", lm)
+    pruned = predict_landmarks(V, lm, X, template_faces=F)
+    monkeypatch.setattr(api, "PRUNE_BENDING", float("inf"))
+    full = predict_landmarks(V, lm, X, template_faces=F)
+    np.testing.assert_array_equal(pruned.landmark_array, full.landmark_array)
+    monkeypatch.setattr(api, "PRUNE_BENDING", 1.0)
+    greedy = predict_landmarks(V, lm, X, template_faces=F)
+    assert np.abs(greedy.landmark_array - full.landmark_array).max() > 1e-3
+
+
 def test_bending_tells_a_wrong_pose_and_warns_past_its_limit(template_2k, standard_dir):
     """Result.bending: fitted onto the wrong side (the mirror image of the right pose) the
     graph bends the template about three times as much as on the right one; past
