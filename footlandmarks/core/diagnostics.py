@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .ankle_cut import MISPOSED
 from .correspondences import TargetSurface
 from .geometry import closest_points_on_mesh
 from .partial import ONE_SIDED_SCALE
@@ -74,6 +75,14 @@ def fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, 
                    f"{bent:.2f}, whole feet up to about 0.1): the pose is likely wrong (turned end "
                    "to end or onto its side), or the template does not match this scan. Check the "
                    "fit before trusting the landmarks")
+    elif diag.get("pose_score", float("nan")) > MISPOSED:
+        # no pose tried fits: on the standard suite's 40 cases cut and capped 8 cm above the sole
+        # (below the ankle bones), the seeds' wrong poses that bend too little for the warning above
+        out.append(f"the template fits the scan poorly in every pose tried (trimmed distance "
+                   f"{100 * diag['pose_score']:.1f}% of its length, whole feet up to 2%): the pose "
+                   "may be wrong (a scan cut below the ankle bones?), or template and scan differ in "
+                   "shape or extent. "
+                   "Check the fit before trusting the landmarks")
     if diag["residual"] > 4.0 * diag["spacing"] + 0.004:
         out.append(f"the fit looks poor: median distance to the scan {diag['residual'] * unit:.3g} "
                    "(scan units), far above the scan's point spacing")

@@ -329,6 +329,23 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
     assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 5.0
 
 
+def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_dir):
+    """case_020 cut and capped 8 cm above its sole (below the ankle bones), seed 1: no pose
+    shows the cut, the low part's pose fits poorly too, and the fit comes out mirrored and
+    28 mm off while bending too little for the bending warning; the rigid pose's poor
+    distance says so. The same case uncut fits without that warning."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_020")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=True)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=1)
+    # if this fit ever comes out right, pick another of the 8 cm failures (docs/method-notes.md)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] > 15.0
+    assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, seed=1)
+    assert not any("fits the scan poorly" in w for w in whole.warnings)
+    assert landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
+
+
 @pytest.mark.parametrize("mesh", [True, False])
 def test_the_flat_cap_closing_a_cut_is_left_out(template_5k, standard_dir, mesh):
     """A scanner closes its cut with a flat cap (the real scans do): the cap is no foot
