@@ -31,6 +31,13 @@ CAP_BAND = 0.01          # scan points this close to the top ...
 CAP_FACING = 0.8         # ... whose normal is this close to up (|cos|) are the cut's cap
 CAP_PLANE = 0.004        # the cap: points within this of the seed's plane (~1 mm), facing along it
 CAP_MIN_POINTS = 10
+TILT_BAND = 0.15         # a cap the pose is tilted against (_tilted_cap): among the scan points this
+TILT_FACING = 0.64       # far below the top facing within ~50 degrees of up, the normal that most
+TILT_SAME = 0.9976       # others share within ~4 degrees (of TILT_PROBES tried) gives its plane;
+TILT_PROBES = 200
+TILT_MIN_SHARE = 0.02    # kept when it holds this share of the scan (the real scans' caps: 5.5 %)
+TILT_FLAT = 0.995        # and the median |cos| of its normals to its plane's is above this (lids
+                         # 1.0; planes through the foot's sides 0.97-0.986)
 MIN_KEPT = 0.4           # a cut leaving less of the template than this is no ankle cut (a sole)
 MISPOSED = 0.022         # a rigid fit this far from the scan (trimmed symmetric distance, template
                          # lengths, ~6 mm; standard and hard suites: at most 0.0198) that shows no
@@ -67,7 +74,11 @@ def find_cut(Vw, names, Lw, Xw, scan_faces=None, scan_normals=None) -> AnkleCut 
     if scan_normals is None:
         scan_normals = (vertex_normals(Xw, scan_faces) if scan_faces is not None
                         else point_cloud_normals(Xw))
-    return AnkleCut(kept, _cap(Xw, scan_normals, up, hs, top), float(ht.max() - top))
+    cap = _cap(Xw, scan_normals, up, hs, top)
+    tilted = _tilted_cap(Xw, scan_normals, up, hs, top)
+    if tilted is not None and (cap is None or tilted.sum() > cap.sum()):
+        cap = tilted
+    return AnkleCut(kept, cap, float(ht.max() - top))
 
 
 def _cap(Xw, N, up, hs, top):
@@ -81,8 +92,37 @@ def _cap(Xw, N, up, hs, top):
     Ns = N[seed] * np.sign(N[seed] @ up)[:, None]       # point-cloud normals have no sign
     n = Ns.mean(axis=0)
     n /= np.linalg.norm(n)
-    c = np.median(Xw[seed] @ n)
-    for tol in (4 * CAP_PLANE, 2 * CAP_PLANE):          # refit on the whole disk, tighter
+    return _cap_on_plane(Xw, N, n, np.median(Xw[seed] @ n))
+
+
+def _tilted_cap(Xw, N, up, hs, top):
+    """A cap the pose is tilted against by more than _cap allows, or None. A cut scan's first
+    poses are often pitched by 20-40 degrees (the template's ankle has nothing to match), so
+    the cap's edge alone reaches the top and seeds nothing. A cap is the one large set of
+    points sharing one normal: among the upper points facing roughly up, the normal most
+    others share (within TILT_SAME) gives the plane; what lies on it must then be as flat as
+    a lid (a plane through the foot's sides also holds a strip of points within 1 mm, but
+    their normals fan out) and hold TILT_MIN_SHARE of the scan."""
+    upper = (hs > top - TILT_BAND) & (np.abs(N @ up) > TILT_FACING)
+    if upper.sum() < CAP_MIN_POINTS:
+        return None
+    Nu = N[upper] * np.sign(N[upper] @ up)[:, None]
+    probe = np.linspace(0, len(Nu) - 1, min(TILT_PROBES, len(Nu))).astype(int)
+    n = Nu[probe[np.argmax(((Nu[probe] @ Nu.T) > TILT_SAME).sum(axis=1))]]
+    alike = (Nu @ n) > TILT_SAME
+    n = Nu[alike].mean(axis=0)
+    n /= np.linalg.norm(n)
+    cap = _cap_on_plane(Xw, N, n, np.median(Xw[upper][alike] @ n))
+    if cap is None or cap.sum() < TILT_MIN_SHARE * len(Xw):
+        return None
+    m = np.linalg.svd(Xw[cap] - Xw[cap].mean(axis=0), full_matrices=False)[2][2]
+    return cap if float(np.median(np.abs(N[cap] @ m))) > TILT_FLAT else None
+
+
+def _cap_on_plane(Xw, N, n, c):
+    """The points on the plane x.n = c facing along n, the plane refitted on them twice,
+    tighter each time (the whole disk, not only where it was seeded); None if too few."""
+    for tol in (4 * CAP_PLANE, 2 * CAP_PLANE):
         near = (np.abs(Xw @ n - c) < tol) & (np.abs(N @ n) > CAP_FACING)
         if near.sum() < CAP_MIN_POINTS:
             return None

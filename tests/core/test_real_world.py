@@ -330,20 +330,63 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
 
 
 def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_dir):
-    """case_020 cut and capped 8 cm above its sole (below the ankle bones), seed 1: no pose
-    shows the cut, the low part's pose fits poorly too, and the fit comes out mirrored and
-    28 mm off while bending too little for the bending warning; the rigid pose's poor
-    distance says so. The same case uncut fits without that warning."""
+    """case_022 cut 8 cm above its sole (below the ankle bones), left open: no pose shows
+    the cut, the low part's pose fits poorly too, and the fit comes out mirrored and 30 mm
+    off while bending too little for the bending warning; the rigid pose's poor distance
+    says so. The same case uncut fits without that warning."""
     V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_020")
-    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=True)
-    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=1)
+    m, truth = load_case(standard_dir, "case_022")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=False)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
     # if this fit ever comes out right, pick another of the 8 cm failures (docs/method-notes.md)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] > 15.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
-    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, seed=1)
+    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
     assert not any("fits the scan poorly" in w for w in whole.warnings)
     assert landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
+
+
+def test_a_cap_the_pose_is_tilted_against_is_found(template_5k, standard_dir):
+    """case_020 (a point cloud) cut and capped 8 cm above its sole, seed 1: the poses the cut is looked for
+    from are pitched, so the points at the top facing up are only the lid's edge and seed
+    no cap; the lid (the one large set of points sharing one normal, and flat) is found
+    anyway and left out, and the fit is right (28 mm mirrored when it stayed in)."""
+    from footlandmarks.core import ankle_cut
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_020")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08)
+    n_foot = len(cut_ankle(m.vertices, None, truth["landmarks"], lm, 0.08, cap=False)[0])
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=1)
+    assert r.side == "same" and landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
+    assert any("flat cap" in w for w in r.warnings)
+    assert r.scan_kept[:n_foot].mean() > 0.97 and r.scan_kept[n_foot:].mean() < 0.05
+
+
+@pytest.mark.parametrize("pitch", [0.0, 30.0])
+def test_the_tilted_cap_finder_takes_a_lid_and_no_plane_through_the_foot(template_5k, standard_dir,
+                                                                        pitch):
+    """core.ankle_cut._tilted_cap seen directly, with the foot pitched against up: on the
+    capped scan it takes the lid's points and only those; on the same scan left open it
+    takes nothing (a plane through the foot's sides holds a strip of points within 1 mm
+    too, but their normals fan out)."""
+    from footlandmarks.core import ankle_cut
+    from footlandmarks.core.geometry import point_cloud_normals
+    from footlandmarks.scan_defects import upright
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_020")
+    R = rotation_about([0.0, 1.0, 0.0], np.radians(pitch))
+    up = np.array([0.0, 0.0, 1.0])
+    for cap in (True, False):
+        X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=cap)
+        n_foot = len(cut_ankle(m.vertices, None, truth["landmarks"], lm, 0.08, cap=False)[0])
+        Xp = upright(X, truth["landmarks"], lm)[0] @ R.T
+        hs = Xp @ up
+        assert FX is None                      # case_020 is a point cloud: estimated normals
+        found = ankle_cut._tilted_cap(Xp, point_cloud_normals(Xp), up, hs, float(np.percentile(hs, 99.8)))
+        if cap:
+            assert found is not None and found[n_foot:].mean() > 0.95 and found[:n_foot].mean() < 0.03   # and the rim
+        else:
+            assert found is None
 
 
 @pytest.mark.parametrize("mesh", [True, False])
