@@ -364,16 +364,28 @@ def step_export_with_the_file_browser():
     return 1.0
 
 
-def step_export_confirm():
+def _file_browser():
     wm = bpy.context.window_manager
-    browser = [(w, a) for w in wm.windows for a in w.screen.areas if a.type == 'FILE_BROWSER']
+    return [(w, a) for w in wm.windows for a in w.screen.areas if a.type == 'FILE_BROWSER']
+
+
+def step_export_fill_in():
+    browser = _file_browser()
     report["file_browser_opened"] = bool(browser)
     if browser:
-        w, a = browser[0]
-        params = a.spaces.active.params
+        params = browser[0][1].spaces.active.params
         report["file_browser_filter"] = params.filter_glob
         params.directory = OUT.encode()
         params.filename = "exported_landmarks.json"
+    # a new directory is listed by a background job: executing while it runs crashed Blender
+    # 4.3.2 once (segfault in file.execute, on a loaded 2-core CI run), so give it time
+    return 1.5
+
+
+def step_export_confirm():
+    browser = _file_browser()
+    if browser:
+        w, a = browser[0]
         r = next(r for r in a.regions if r.type == 'WINDOW')
         with bpy.context.temp_override(window=w, area=a, region=r):
             report["export_execute"] = sorted(bpy.ops.file.execute())
@@ -510,7 +522,7 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_undo_select, step_undo, step_after_undo, step_after_redo,
          step_cancel_predict, step_after_cancel, step_after_cancel_settled,
          step_predict_again, wait_for_prediction("predict_again"), step_after_predict_again,
-         step_export_with_the_file_browser, step_export_confirm, step_after_export,
+         step_export_with_the_file_browser, step_export_fill_in, step_export_confirm, step_after_export,
          step_add_landmark_at_cursor, step_add_landmark_shot,
          step_import_second_scan, step_predict_selected, wait_for_prediction("selected"),
          step_after_predict_selected, step_undo_selected, step_after_undo_selected,
