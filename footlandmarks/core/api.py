@@ -267,7 +267,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn, opts, method, rng, polish, poses)
     # how far the kept rigid pose is from the scan (trimmed symmetric distance; whole feet at
     # most 0.0198): past MISPOSED the result says the pose may be wrong
-    fit_score = poses[mirrored][1] if not one_sided and poses.get(mirrored) else float("nan")
+    pose_score = poses[mirrored][1] if not one_sided and poses.get(mirrored) else float("nan")
     timings["rigid"] = time.perf_counter() - t
     M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
@@ -346,7 +346,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                     if poses[mirrored][1] > MISPOSED:
                         # kept to go back to: a cut seen only from there must end in a good fit
                         before = (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
-                                  mirrored, margin, sigma2, fit_score)
+                                  mirrored, margin, sigma2, pose_score)
                         poses = {}
                         _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng, polish, poses)
                         continue
@@ -365,14 +365,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             report(0.05, "rigid alignment below the ankle cut")
             T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn[cut.template_kept], opts, method, rng,
                                                        polish, poses)
-            fit_score = poses[mirrored][1]
+            pose_score = poses[mirrored][1]
         if cut is not None and before is not None:
             # seen only from the low part's pose: kept when the fit below the cut is good (a
             # scan missing its forefoot fits poorly too, and its planar end is no ankle cut);
             # poses are the last rigid stage's, on the template below the cut
             if poses[mirrored][1] > MISPOSED:
                 (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
-                 sigma2, fit_score) = before
+                 sigma2, pose_score) = before
                 cut, capped = None, False
         if cut is not None:
             M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
@@ -431,7 +431,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     diag = diagnostics(LYd, fit_pts, target, Xw, FX)
     diag["stretch"] = stretch(Vw, Yd)
     diag["bending"] = bending
-    diag["pose_score"] = fit_score if method == "graph" else float("nan")
+    diag["pose_score"] = pose_score if method == "graph" else float("nan")
     warnings = fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
     if floor_share:

@@ -171,21 +171,18 @@ def align_one_sided(Xn: np.ndarray, Vn: np.ndarray, rng: np.random.Generator, *,
     # the few best, refined on denser sets: coarse scores of the right and the wrong side
     # are often within a few per cent, refined ones less so
     Xd = Xn[subsample(len(Xn), 4000, rng)]
-    refined = []
-    for _, mirrored, sign, T in cands[:keep]:
+
+    def refine(_, mirrored, sign, T):
         Vs = Vn @ MIRROR.T if mirrored else Vn
-        Yd = Vs[even_subsample(Vs, 5000, rng)]
-        T, sc = icp_to_slab(Xd, Yd, T, slab, sign, iters=25, scale_bounds=scale_bounds)
-        refined.append((sc, mirrored, T))
-    refined.sort(key=lambda c: c[0])
+        T, sc = icp_to_slab(Xd, Vs[even_subsample(Vs, 5000, rng)], T, slab, sign, iters=25,
+                            scale_bounds=scale_bounds)
+        return sc, mirrored, T
+
+    refined = sorted((refine(*c) for c in cands[:keep]), key=lambda c: c[0])
     sc, mirrored, T = refined[0]
     if refine_other and len(sides) == 2 and all(c[1] == mirrored for c in refined):
         # the other side's best, refined too: the graph's fit may still prefer it
-        _, m2, sign, T2 = next(c for c in cands if c[1] != mirrored)
-        Vs = Vn @ MIRROR.T if m2 else Vn
-        T2, sc2 = icp_to_slab(Xd, Vs[even_subsample(Vs, 5000, rng)], T2, slab, sign, iters=25,
-                              scale_bounds=scale_bounds)
-        refined.append((sc2, m2, T2))
+        refined.append(refine(*next(c for c in cands if c[1] != mirrored)))
     other = [c[0] for c in refined if c[1] != mirrored] or [c[0] for c in cands if c[1] != mirrored]
     margin = (min(other) - sc) / 0.002 if other else float("nan")
     return OneSidedFit(T, mirrored, sc, margin, refined)
