@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -320,6 +320,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             r.seconds = time.perf_counter() - t_start
             return r
     cut, capped = None, False
+    seen = []                              # a cut scan's rounds: the poses a poor fit may go back to
+    this_pose = lambda: _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
+                                  mirrored, margin, sigma2, pose_score, cut, capped)
     if (method == "graph" and opts.match_cut and not one_sided and scan_total is None
             and set(FRAME_NEEDS) <= set(names)):
         # the scan ends lower up the leg than the template: fit the template below the cut
@@ -329,9 +332,10 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
         # the restart after a leg's crop: the scan's top is then where the crop cut it. Up
         # comes from the template's foot frame, so a template without its landmarks is not cut
         rounds, low_tried, before = 0, False, None
+        first = mirrored
         while rounds < CUT_ROUNDS:
             found = None
-            for side in sorted(poses, key=lambda m: m != mirrored):      # the chosen side first
+            for side in sorted(poses, key=lambda m: m != first):        # the chosen side first
                 Ms, Ts = (MIRROR if side else np.eye(3)), poses[side][0]
                 found = find_cut(Vn @ Ms.T, names, Ln @ Ms.T, Ts.inverse().apply(Xn), FX,
                                  None if scan_normals is None else scan_normals @ Ts.R)
@@ -344,11 +348,11 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                     # pose of the template's lowest part (core.ankle_cut.MISPOSED)
                     low_tried = True
                     if poses[mirrored][1] > MISPOSED:
-                        # kept to go back to: a cut seen only from there must end in a good fit
-                        before = (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
-                                  mirrored, margin, sigma2, pose_score)
-                        poses = {}
-                        _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng, polish, poses)
+                        before = this_pose()    # kept to go back to: a cut seen only from there
+                        poses = {}         # must end in a good fit
+                        # looked from first on the side this low part's fit chose
+                        first = _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng,
+                                             polish, poses)[1]
                         continue
                 break
             rounds += 1
@@ -366,63 +370,49 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn[cut.template_kept], opts, method, rng,
                                                        polish, poses)
             pose_score = poses[mirrored][1]
-        if cut is not None and before is not None:
-            # seen only from the low part's pose: kept when the fit below the cut is good (a
-            # scan missing its forefoot fits poorly too, and its planar end is no ankle cut);
-            # poses are the last rigid stage's, on the template below the cut
-            if poses[mirrored][1] > MISPOSED:
-                (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
-                 sigma2, pose_score) = before
-                cut, capped = None, False
-        if cut is not None:
-            M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
-    fitted = None if cut is None else cut.template_kept     # template vertices in the data terms
-    graph_fit = None
-    if len(candidates) > 1:
-        graph_fit, T, mirrored, margin = _pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals,
-                                                          opts, rng_surface, rng_fit, report,
-                                                          timings)
-        M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
+            first = mirrored
+            # both sides' poses: the side vote below a low cut can go to the wrong one
+            # (the other side's with no side margin: if it wins, its side was not the rigid vote's)
+            seen += [this_pose()] + [replace(this_pose(), T=poses[m][0], mirrored=m,
+                                             pose_score=poses[m][1], margin=0.0)
+                                     for m in poses if m != mirrored]
+        if cut is not None and before is not None and poses[mirrored][1] > MISPOSED:
+            # seen only from the low part's pose and fitting poorly below the cut too (a scan
+            # missing its forefoot does, and its planar end is no ankle cut): the pose before
+            # the cut and the cut rounds' ones are each fitted, and the fit bending the
+            # template least is kept (as for soles: a wrong pose takes far more bending)
+            seen = [before] + seen
+        else:
+            seen = []
+    start = this_pose()
+    rngs = (rng_surface, rng_affine, rng_fit)
+    if len(seen) > 1:
+        n = len(seen)
+        fits = [_deformation(s, Vn, Ln, F, opts, method, False, None, [copy.deepcopy(r) for r in rngs],
+                             lambda f, st, i=i: report(0.1 + 0.85 * (i + f) / n,
+                                                       f"pose {i + 1} of {n}: {st}"),
+                             timings) for i, s in enumerate(seen)]
+        k = int(np.argmin([f.bending for f in fits]))
+        start, fit = seen[k], fits[k]
+    else:
+        graph_fit = None
+        if len(candidates) > 1:
+            graph_fit, T, mirrored, margin = _pick_by_bending(candidates, Vn, Ln, F, Xn, FX,
+                                                              scan_normals, opts, rng_surface, rng_fit,
+                                                              report, timings)
+            start = this_pose()
+        fit = _deformation(start, Vn, Ln, F, opts, method, one_sided, graph_fit, rngs, report, timings)
+    (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin, sigma2, pose_score,
+     cut, capped) = start.values()
+    M, Vw, Xw, target, Yd, LYd, fit_pts = fit.M, fit.Vw, fit.Xw, fit.target, fit.Yd, fit.LYd, fit.fit_pts
+    energy, trace, iterations, bending = fit.energy, fit.trace, fit.iterations, fit.bending
     to_world = nx.inverse().compose(T)
     unit = to_world.s                                   # working-frame length -> scan units
     rigid_world = to_world.compose(Similarity(1.0, M, np.zeros(3))).compose(nt)
-    target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
-        Xw, FX, max_pull=opts.max_reverse_points, rng=rng_surface,
-        normals=None if scan_normals is None else scan_normals @ T.R)
-
     affine_world = None
-    energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
-    Y, LY = Vw, Lw
-    if method == "graph":
-        # a global affine polish would squash a whole template into a one-sided scan
-        if opts.affine and not one_sided:
-            t = time.perf_counter()
-            report(0.1, "affine alignment")
-            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, sigma2, rng_affine, target.tree, polish,
-                                      fitted)
-            W4 = to_world.matrix()
-            affine_world = W4 @ A4 @ np.linalg.inv(W4)
-            timings["affine"] = time.perf_counter() - t
-        t = time.perf_counter()
-        if graph_fit is not None:               # fitted already, from each pose
-            Yd, LYd, fit_pts, tr, _ = graph_fit
-        else:
-            Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings,
-                                                one_sided, fitted)
-            timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
-        energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
-        bending = tr.bending
-    elif method == "cpd":
-        t = time.perf_counter()
-        report(0.2, "non-rigid CPD")
-        si, sx = subsample(len(Y), 800, rng_fit), subsample(len(Xw), 1200, rng_fit)
-        displace, iterations = cpd_nonrigid(Xw[sx], Y[si], w=opts.cpd_w, max_iter=80)
-        Yd, LYd = displace(Y), displace(LY)
-        timings["nonrigid"] = time.perf_counter() - t
-        fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
-    else:
-        Yd, LYd = Y, LY
-        fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
+    if fit.A4 is not None:
+        W4 = to_world.matrix()
+        affine_world = W4 @ fit.A4 @ np.linalg.inv(W4)
 
     t = time.perf_counter()
     report(0.95, "landmarks")
@@ -541,6 +531,96 @@ def _working_frame(Vn, Ln, F, Xn, T, mirrored):
     M = MIRROR if mirrored else np.eye(3)
     Fw = F[:, ::-1].copy() if (mirrored and F is not None) else F
     return M, Vn @ M.T, Ln @ M.T, Fw, T.inverse().apply(Xn)
+
+
+@dataclass
+class _ScanPose:
+    """A rigid pose with the scan as it was fitted then (a cut scan's rounds leave a cap out
+    and fit the template below the cut): what the stages after the rigid one start from."""
+
+    X: np.ndarray
+    FX: np.ndarray | None
+    X_all: np.ndarray
+    FX_all: np.ndarray | None
+    idx_all: np.ndarray
+    normals: np.ndarray | None
+    Xn: np.ndarray
+    polish: np.ndarray | None
+    T: Similarity
+    mirrored: bool
+    margin: float
+    sigma2: float | None
+    pose_score: float
+    cut: object
+    capped: bool
+
+    def values(self) -> tuple:
+        return tuple(getattr(self, f.name) for f in fields(self))
+
+
+@dataclass
+class _Deformation:
+    """The stages after the rigid one, from one pose: the working frame (M, template, scan),
+    the scan's surface, the moved template, landmarks and fitted points, the fit's trace and
+    the affine stage's 4x4 (working frame; None without one)."""
+
+    M: np.ndarray
+    Vw: np.ndarray
+    Xw: np.ndarray
+    target: TargetSurface
+    Yd: np.ndarray
+    LYd: np.ndarray
+    fit_pts: np.ndarray
+    energy: float
+    trace: list
+    iterations: int
+    bending: float
+    A4: np.ndarray | None
+
+
+def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided: bool, graph_fit,
+                 rngs, report, timings) -> _Deformation:
+    """The affine stage and the graph's fit (or a baseline's) from the pose s; graph_fit: a
+    one-sided scan's fit from _pick_by_bending, already done. rngs: the surface, affine and
+    fit streams."""
+    rng_surface, rng_affine, rng_fit = rngs
+    M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, s.Xn, s.T, s.mirrored)
+    fitted = None if s.cut is None else s.cut.template_kept     # template vertices in the data terms
+    target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
+        Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
+        normals=None if s.normals is None else s.normals @ s.T.R)
+    A4 = None
+    energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
+    Y, LY = Vw, Lw
+    if method == "graph":
+        # a global affine polish would squash a whole template into a one-sided scan
+        if opts.affine and not one_sided:
+            t = time.perf_counter()
+            report(0.1, "affine alignment")
+            Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, s.sigma2, rng_affine, target.tree, s.polish,
+                                      fitted)
+            timings["affine"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if graph_fit is not None:               # fitted already, from each pose
+            Yd, LYd, fit_pts, tr, _ = graph_fit
+        else:
+            Yd, LYd, fit_pts, tr = _graph_stage(Y, LY, Fw, target, opts, rng_fit, report, timings,
+                                                one_sided, fitted)
+            timings["nonrigid"] = time.perf_counter() - t - timings["graph"]
+        energy, trace, iterations = tr.energy[-1], tr.energy, tr.iterations
+        bending = tr.bending
+    elif method == "cpd":
+        t = time.perf_counter()
+        report(0.2, "non-rigid CPD")
+        si, sx = subsample(len(Y), 800, rng_fit), subsample(len(Xw), 1200, rng_fit)
+        displace, iterations = cpd_nonrigid(Xw[sx], Y[si], w=opts.cpd_w, max_iter=80)
+        Yd, LYd = displace(Y), displace(LY)
+        timings["nonrigid"] = time.perf_counter() - t
+        fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
+    else:
+        Yd, LYd = Y, LY
+        fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
+    return _Deformation(M, Vw, Xw, target, Yd, LYd, fit_pts, energy, trace, iterations, bending, A4)
 
 
 def _left_out(keep, X, FX, X_all, FX_all, idx_all, normals):

@@ -330,20 +330,51 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
 
 
 def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_dir):
-    """case_022 cut 8 cm above its sole (below the ankle bones), left open: no pose shows
-    the cut, the low part's pose fits poorly too, and the fit comes out mirrored and 30 mm
-    off while bending too little for the bending warning; the rigid pose's poor distance
-    says so. The same case uncut fits without that warning."""
+    """case_009 cut 8 cm above its sole (below the ankle bones), left open, seed 2: every pose
+    tried fits poorly, and the one kept (the least bent) comes out mirrored and 28 mm off
+    while bending too little for the bending warning; the rigid pose's poor distance says so.
+    The same case uncut fits without that warning."""
     V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_022")
+    m, truth = load_case(standard_dir, "case_009")
     X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=False)
-    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=2)
     # if this fit ever comes out right, pick another of the 8 cm failures (docs/method-notes.md)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] > 15.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
-    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, seed=2)
     assert not any("fits the scan poorly" in w for w in whole.warnings)
     assert landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
+
+
+def test_a_cut_scan_that_fits_poorly_in_every_pose_keeps_the_pose_bent_least(template_5k,
+                                                                              standard_dir):
+    """case_022 cut and capped 8 cm above its sole, seed 0: no pose of the whole template
+    shows the cut, the low part's does, and every rigid pose below the cut still fits poorly.
+    Going back to the first pose gave 202 mm (turned end to end); the fits from the first
+    pose and each cut round's poses on both sides are compared by how far the graph bent
+    the template, and the least bent is the right pose (9 mm: the template's shape
+    below so low a cut is what is left). The result still says the fit is poor."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_022")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=0)
+    assert r.side == "same" and landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 12.0
+    assert any("flat cap" in w for w in r.warnings)
+    assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+
+
+def test_the_cut_is_looked_for_first_from_the_side_the_low_part_chose(template_5k, standard_dir):
+    """case_022 cut and capped 10 cm above its sole (as the real scans are), seed 0: the
+    whole template's pose is wrong and shows no cut; the template's low part's fit takes the
+    same side, and the cut is looked for from that pose first. Looked for from the whole
+    template's side (mirrored) first, every pose after it was turned end to end (207 mm)."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_022")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.10)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=0)
+    assert r.side == "same" and landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 8.0
+    assert any("flat cap" in w for w in r.warnings)
+    assert not any("fits the scan poorly" in w for w in r.warnings)
 
 
 def test_a_cap_the_pose_is_tilted_against_is_found(template_5k, standard_dir):
