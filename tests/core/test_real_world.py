@@ -354,13 +354,20 @@ def test_a_cut_scan_that_fits_poorly_in_every_pose_keeps_the_pose_bent_least(tem
     pose and each cut round's poses on both sides are compared by how far the graph bent
     the template, and the least bent is the right pose (9 mm: the template's shape
     below so low a cut is what is left). The result still says the fit is poor."""
-    V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_022")
-    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08)
-    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=0)
-    assert r.side == "same" and landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 12.0
-    assert any("flat cap" in w for w in r.warnings)
+    r, error = _cut_and_capped_fit(template_5k, standard_dir, "case_022", 0.08, seed=0)
+    assert r.side == "same" and error < 12.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+
+
+def _cut_and_capped_fit(template_5k, standard_dir, case, height, seed):
+    """The fit of a case cut and capped height above its sole, and its error in mm; the cap
+    must have been found."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, case)
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, height)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=seed)
+    assert any("flat cap" in w for w in r.warnings)
+    return r, landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
 
 
 def test_the_cut_is_looked_for_first_from_the_side_the_low_part_chose(template_5k, standard_dir):
@@ -368,12 +375,8 @@ def test_the_cut_is_looked_for_first_from_the_side_the_low_part_chose(template_5
     whole template's pose is wrong and shows no cut; the template's low part's fit takes the
     same side, and the cut is looked for from that pose first. Looked for from the whole
     template's side (mirrored) first, every pose after it was turned end to end (207 mm)."""
-    V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_022")
-    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.10)
-    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=0)
-    assert r.side == "same" and landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 8.0
-    assert any("flat cap" in w for w in r.warnings)
+    r, error = _cut_and_capped_fit(template_5k, standard_dir, "case_022", 0.10, seed=0)
+    assert r.side == "same" and error < 8.0
     assert not any("fits the scan poorly" in w for w in r.warnings)
 
 
