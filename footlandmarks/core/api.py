@@ -348,9 +348,10 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                     # pose of the template's lowest part (core.ankle_cut.MISPOSED)
                     low_tried = True
                     if poses[mirrored][1] > MISPOSED:
-                        before = this_pose()    # kept to go back to: a cut seen only from there
-                        poses = {}         # must end in a good fit
-                        # looked from first on the side this low part's fit chose
+                        before = this_pose()   # kept to go back to: a cut seen only from
+                        poses = {}             # there must end in a good fit
+                        # the cut is looked for first from the side the low part's fit
+                        # chose (from the whole template's, case_022 at 10 cm went wrong)
                         first = _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng,
                                              polish, poses)[1]
                         continue
