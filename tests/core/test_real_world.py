@@ -352,10 +352,11 @@ def test_a_cut_scan_that_fits_poorly_in_every_pose_keeps_the_pose_bent_least(tem
     shows the cut, the low part's does, and every rigid pose below the cut still fits poorly.
     Going back to the first pose gave 202 mm (turned end to end); the fits from the first
     pose and each cut round's poses on both sides are compared by how far the graph bent
-    the template, and the least bent is the right pose (9 mm: the template's shape
-    below so low a cut is what is left). The result still says the fit is poor."""
+    the template, and the least bent is a right pose. Which one depends on the numerics:
+    9.1 mm with numpy 1.26, 12.7 with Debian's Blender 4.3.2 (numpy 2.2); the right poses'
+    fits score 8-13 mm, the wrong ones 26-202. The result still says the fit is poor."""
     r, error = _cut_and_capped_fit(template_5k, standard_dir, "case_022", 0.08, seed=0)
-    assert r.side == "same" and error < 12.0
+    assert r.side == "same" and error < 20.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
 
 
