@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -374,9 +374,9 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             first = mirrored
             # both sides' poses: the side vote below a low cut can go to the wrong one
             # (the other side's with no side margin: if it wins, its side was not the rigid vote's)
-            seen += [this_pose()] + [replace(this_pose(), T=poses[m][0], mirrored=m,
-                                             pose_score=poses[m][1], margin=0.0)
-                                     for m in poses if m != mirrored]
+            kept = this_pose()
+            seen += [kept] + [replace(kept, T=poses[m][0], mirrored=m, pose_score=poses[m][1],
+                                      margin=0.0) for m in poses if m != mirrored]
         if cut is not None and before is not None and poses[mirrored][1] > MISPOSED:
             # seen only from the low part's pose and fitting poorly below the cut too (a scan
             # missing its forefoot does, and its planar end is no ankle cut): the pose before
@@ -387,7 +387,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             seen = []
     start = this_pose()
     rngs = (rng_surface, rng_affine, rng_fit)
-    if len(seen) > 1:
+    if seen:                                 # the first pose and at least one cut round's
         n = len(seen)
         fits = [_deformation(s, Vn, Ln, F, opts, method, False, None, [copy.deepcopy(r) for r in rngs],
                              lambda f, st, i=i: report(0.1 + 0.85 * (i + f) / n,
@@ -403,8 +403,10 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                                               report, timings)
             start = this_pose()
         fit = _deformation(start, Vn, Ln, F, opts, method, one_sided, graph_fit, rngs, report, timings)
-    (X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin, sigma2, pose_score,
-     cut, capped) = start.values()
+    # what the rest reads of the pose kept: the scan as then fitted, the pose, its cut
+    X, FX, X_all, FX_all, idx_all = start.X, start.FX, start.X_all, start.FX_all, start.idx_all
+    T, mirrored, margin, pose_score = start.T, start.mirrored, start.margin, start.pose_score
+    cut, capped = start.cut, start.capped
     M, Vw, Xw, target, Yd, LYd, fit_pts = fit.M, fit.Vw, fit.Xw, fit.target, fit.Yd, fit.LYd, fit.fit_pts
     energy, trace, iterations, bending = fit.energy, fit.trace, fit.iterations, fit.bending
     to_world = nx.inverse().compose(T)
@@ -554,9 +556,6 @@ class _ScanPose:
     pose_score: float
     cut: object
     capped: bool
-
-    def values(self) -> tuple:
-        return tuple(getattr(self, f.name) for f in fields(self))
 
 
 @dataclass
