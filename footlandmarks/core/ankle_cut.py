@@ -31,6 +31,8 @@ CAP_BAND = 0.01          # scan points this close to the top ...
 CAP_FACING = 0.8         # ... whose normal is this close to up (|cos|) are the cut's cap
 CAP_PLANE = 0.004        # the cap: points within this of the seed's plane (~1 mm), facing along it
 CAP_MIN_POINTS = 10
+CAP_FLAT = 0.96          # _cap's cap is called a lid only this flat: the median |cos| of its normals
+                         # to its own plane (whole lids 1.0; an open scan's rim strip 0.92-0.95)
 TILT_BAND = 0.15         # a cap the pose is tilted against (_tilted_cap): among the scan points this
 TILT_FACING = 0.64       # far below the top facing within ~50 degrees of up, the normal that most
 TILT_SAME = 0.9976       # others share within ~4 degrees (of TILT_PROBES tried) gives its plane;
@@ -51,6 +53,8 @@ class AnkleCut:
     template_kept: np.ndarray    # bool per template vertex: below the cut, in the data terms
     scan_cap: np.ndarray | None  # bool per scan point: the cap closing the cut (None: open)
     below_top: float             # how far the template reached above the cut (template lengths)
+    lid: bool = False            # scan_cap is a flat lid; else a strip at the top facing up (an open
+                                 # scan's rim, or a lid's edge, seen from a pose pitched against it)
 
 
 def find_cut(Vw, names, Lw, Xw, scan_faces=None, scan_normals=None) -> AnkleCut | None:
@@ -75,10 +79,13 @@ def find_cut(Vw, names, Lw, Xw, scan_faces=None, scan_normals=None) -> AnkleCut 
         scan_normals = (vertex_normals(Xw, scan_faces) if scan_faces is not None
                         else point_cloud_normals(Xw))
     cap = _cap(Xw, scan_normals, up, hs, top)
+    lid = cap is not None and _flatness(Xw, scan_normals, cap) > CAP_FLAT
     tilted = _tilted_cap(Xw, scan_normals, up, hs, top)
     if tilted is not None and (cap is None or tilted.sum() > cap.sum()):
-        cap = tilted
-    return AnkleCut(kept, cap, float(ht.max() - top))
+        cap, lid = tilted, True
+    # a strip that is no lid is left out all the same (leaving it in changed which 8 cm cut
+    # scans fail, not how many: docs/method-notes.md); only the warning tells the two apart
+    return AnkleCut(kept, cap, float(ht.max() - top), lid)
 
 
 def _cap(Xw, N, up, hs, top):
@@ -115,8 +122,15 @@ def _tilted_cap(Xw, N, up, hs, top):
     cap = _cap_on_plane(Xw, N, n, np.median(Xw[upper][alike] @ n))
     if cap is None or cap.sum() < TILT_MIN_SHARE * len(Xw):
         return None
+    return cap if _flatness(Xw, N, cap) > TILT_FLAT else None
+
+
+def _flatness(Xw, N, cap) -> float:
+    """The median |cos| between the normals of the points `cap` and their own plane's: 1 for
+    a lid; a strip of a foot's wall or of an open scan's rim within a millimetre of a plane
+    has normals that fan out."""
     m = np.linalg.svd(Xw[cap] - Xw[cap].mean(axis=0), full_matrices=False)[2][2]
-    return cap if float(np.median(np.abs(N[cap] @ m))) > TILT_FLAT else None
+    return float(np.median(np.abs(N[cap] @ m)))
 
 
 def _cap_on_plane(Xw, N, n, c):
@@ -141,8 +155,11 @@ def low_part(V, names, L) -> np.ndarray:
     return h <= h.min() + LOW_PART
 
 
-def cut_warning(cut: AnkleCut, capped: bool) -> str:
-    """The warning a cut fit carries: where the cut is, and what was done about it."""
+def cut_warning(cut: AnkleCut, capped: str) -> str:
+    """The warning a cut fit carries: where the cut is, and what was done about it. capped:
+    what was left out of the scan at its top, "lid", "edge" (a strip, no flat lid) or ""."""
+    left_out = {"lid": "; the flat cap on the scan's cut was left out",
+                "edge": "; a strip of the scan's edge at the cut, facing up, was left out"}
     return (f"{CUT_WARNING} (by {100 * cut.below_top:.0f}% of the foot's length): the "
             f"template above the cut is not fitted, it only follows the rest"
-            + ("; the flat cap on the scan's cut was left out" if capped else ""))
+            + left_out.get(capped, ""))

@@ -319,7 +319,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             r.scan_kept = _mask(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
             return r
-    cut, capped = None, False
+    cut, capped = None, ""                 # capped: what was left out at the scan's top (cut_warning)
     seen = []                              # a cut scan's rounds: the poses a poor fit may go back to
     this_pose = lambda: _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
                                   mirrored, margin, sigma2, pose_score, cut, capped)
@@ -358,7 +358,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                 break
             rounds += 1
             if found.scan_cap is not None:
-                capped = True
+                capped = "lid" if found.lid or capped == "lid" else "edge"
                 X, FX, X_all, FX_all, idx_all, scan_normals = _left_out(
                     ~found.scan_cap, X, FX, X_all, FX_all, idx_all, scan_normals)
                 Xn = nx.apply(X)
@@ -555,7 +555,7 @@ class _ScanPose:
     sigma2: float | None
     pose_score: float
     cut: object
-    capped: bool
+    capped: str
 
 
 @dataclass

@@ -341,6 +341,7 @@ def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_
     # if this fit ever comes out right, pick another of the 8 cm failures (docs/method-notes.md)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] > 15.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+    assert not any("flat cap" in w for w in r.warnings)    # open: its rim's strip is no lid
     whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, seed=2)
     assert not any("fits the scan poorly" in w for w in whole.warnings)
     assert landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
@@ -422,6 +423,29 @@ def test_the_tilted_cap_finder_takes_a_lid_and_no_plane_through_the_foot(templat
             assert found is not None and found[n_foot:].mean() > 0.95 and found[:n_foot].mean() < 0.03   # and the rim
         else:
             assert found is None
+
+
+def test_an_open_scans_rim_facing_up_is_not_called_a_cap(template_5k, standard_dir):
+    """case_009 cut 8 cm above its sole and left open, seen upright: points at the top face
+    up (where the cut crosses the instep, 11 % of the scan within 1 mm of one plane), as a
+    lid's edge would, but their normals fan out: no lid (the warning used to say a flat cap
+    was left out). Capped, the lid is found, and is one."""
+    from footlandmarks.core.ankle_cut import find_cut
+    from footlandmarks.scan_defects import upright
+    V, F, lm = template_5k
+    names = list(lm)
+    m, truth = load_case(standard_dir, "case_009")
+    n_foot = len(cut_ankle(m.vertices, None, truth["landmarks"], lm, 0.08, cap=False)[0])
+    for cap in (False, True):
+        X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=cap)
+        found = find_cut(V, names, np.array([lm[n] for n in names]),
+                         upright(X, truth["landmarks"], lm)[0], FX)
+        assert found is not None
+        if cap:
+            assert found.lid and found.scan_cap[n_foot:].mean() > 0.95
+            assert found.scan_cap[:n_foot].mean() < 0.03
+        else:
+            assert not found.lid
 
 
 @pytest.mark.parametrize("mesh", [True, False])
