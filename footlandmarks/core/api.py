@@ -78,7 +78,8 @@ class Result:
     energy: float                        # final E_total (normalised frame) for the last correspondences
     energy_trace: list                   # E_total at the end of each stiffness stage
     seconds: float
-    stage_seconds: dict
+    stage_seconds: dict                  # rigid (with a leg's search and the cut rounds), affine, graph,
+                                         # nonrigid (summed over the poses fitted), output
     method: str
     options: Options
     warnings: list = field(default_factory=list)
@@ -248,7 +249,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
     Vn, Ln, Xn = nt.apply(V), nt.apply(L), nx.apply(X)
 
-    t = time.perf_counter()
+    t_rigid = time.perf_counter()          # "rigid": the pose, with a leg's search and the cut rounds
     report(0.0, "rigid alignment")
     flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
     seems_one_sided = looks_one_sided(X, flat[1])
@@ -268,7 +269,6 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     # how far the kept rigid pose is from the scan (trimmed symmetric distance; whole feet at
     # most 0.0198): past MISPOSED the result says the pose may be wrong
     pose_score = poses[mirrored][1] if not one_sided and poses.get(mirrored) else float("nan")
-    timings["rigid"] = time.perf_counter() - t
     M, Vw, Lw, Fw, Xw = _working_frame(Vn, Ln, F, Xn, T, mirrored)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
         above = above_template(Vw, names, Lw, Xw)
@@ -385,14 +385,18 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             seen = [before] + seen
         else:
             seen = []
+    timings["rigid"] = time.perf_counter() - t_rigid
     start = this_pose()
     rngs = (rng_surface, rng_affine, rng_fit)
     if seen:                                 # the first pose and at least one cut round's
         n = len(seen)
+        each = [{} for _ in seen]            # the stages' seconds, summed over the poses below
         fits = [_deformation(s, Vn, Ln, F, opts, method, False, None, [copy.deepcopy(r) for r in rngs],
                              lambda f, st, i=i: report(0.1 + 0.85 * (i + f) / n,
                                                        f"pose {i + 1} of {n}: {st}"),
-                             timings) for i, s in enumerate(seen)]
+                             each[i]) for i, s in enumerate(seen)]
+        for stage in each[0]:
+            timings[stage] = sum(e[stage] for e in each)
         k = int(np.argmin([f.bending for f in fits]))
         start, fit = seen[k], fits[k]
     else:

@@ -355,10 +355,13 @@ def test_a_cut_scan_that_fits_poorly_in_every_pose_keeps_the_pose_bent_least(tem
     pose and each cut round's poses on both sides are compared by how far the graph bent
     the template, and the least bent is a right pose. Which one depends on the numerics:
     9.1 mm with numpy 1.26, 12.7 with Debian's Blender 4.3.2 (numpy 2.2); the right poses'
-    fits score 8-13 mm, the wrong ones 26-202. The result still says the fit is poor."""
+    fits score 8-13 mm, the wrong ones 26-202. The result still says the fit is poor, and
+    its stage_seconds account for its time: every pose's fit, the leg search and the cut
+    rounds (they showed the last pose's fit and the first rigid stage: 5.0 of 7.4 s)."""
     r, error = _cut_and_capped_fit(template_5k, standard_dir, "case_022", 0.08, seed=0)
     assert r.side == "same" and error < 20.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+    assert 0.9 * r.seconds < sum(r.stage_seconds.values()) <= r.seconds
 
 
 def _cut_and_capped_fit(template_5k, standard_dir, case, height, seed):
