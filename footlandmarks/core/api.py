@@ -319,74 +319,14 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             r.scan_kept = _mask(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
             return r
-    cut, capped = None, ""                 # capped: what was left out at the scan's top (cut_warning)
-    seen = []                              # a cut scan's rounds: the poses a poor fit may go back to
-    this_pose = lambda: _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T,
-                                  mirrored, margin, sigma2, pose_score, cut, capped)
+    start = _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
+                      sigma2, pose_score, None, "")
+    seen = []                              # a cut scan's poses a poor fit chooses among
     if (method == "graph" and opts.match_cut and not one_sided and scan_total is None
             and set(FRAME_NEEDS) <= set(names)):
-        # the scan ends lower up the leg than the template: fit the template below the cut
-        # (core.ankle_cut), the rigid stage again first, and look again from each new pose
-        # until the cut settles. Both sides' poses are looked at: the template's extra ankle
-        # can win the wrong side, and only the other side's pose then shows the cut. Not in
-        # the restart after a leg's crop: the scan's top is then where the crop cut it. Up
-        # comes from the template's foot frame, so a template without its landmarks is not cut
-        rounds, low_tried, before = 0, False, None
-        first = mirrored
-        while rounds < CUT_ROUNDS:
-            found = None
-            for side in sorted(poses, key=lambda m: m != first):        # the chosen side first
-                Ms, Ts = (MIRROR if side else np.eye(3)), poses[side][0]
-                found = find_cut(Vn @ Ms.T, names, Ln @ Ms.T, Ts.inverse().apply(Xn), FX,
-                                 None if scan_normals is None else scan_normals @ Ts.R)
-                if found is not None:
-                    break
-            if found is None:
-                if cut is None and not low_tried:
-                    # no pose shows a cut, but the fit is poor: a scan cut so low that the
-                    # template's ankle turned the pose on both sides shows its cut from the
-                    # pose of the template's lowest part (core.ankle_cut.MISPOSED)
-                    low_tried = True
-                    if poses[mirrored][1] > MISPOSED:
-                        before = this_pose()   # kept to go back to: a cut seen only from
-                        poses = {}             # there must end in a good fit
-                        # the cut is looked for first from the side the low part's fit
-                        # chose (from the whole template's, case_022 at 10 cm went wrong)
-                        first = _rigid_stage(Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng,
-                                             polish, poses)[1]
-                        continue
-                break
-            rounds += 1
-            if found.scan_cap is not None:
-                capped = "lid" if found.lid or capped == "lid" else "edge"
-                X, FX, X_all, FX_all, idx_all, scan_normals = _left_out(
-                    ~found.scan_cap, X, FX, X_all, FX_all, idx_all, scan_normals)
-                Xn = nx.apply(X)
-                polish = _polish_index(len(X), rng)
-            elif cut is not None and np.mean(found.template_kept != cut.template_kept) < 0.01:
-                cut = found
-                break
-            cut, poses = found, {}
-            report(0.05, "rigid alignment below the ankle cut")
-            T, mirrored, margin, sigma2 = _rigid_stage(Xn, Vn[cut.template_kept], opts, method, rng,
-                                                       polish, poses)
-            pose_score = poses[mirrored][1]
-            first = mirrored
-            # both sides' poses: the side vote below a low cut can go to the wrong one
-            # (the other side's with no side margin: if it wins, its side was not the rigid vote's)
-            kept = this_pose()
-            seen += [kept] + [replace(kept, T=poses[m][0], mirrored=m, pose_score=poses[m][1],
-                                      margin=0.0) for m in poses if m != mirrored]
-        if cut is not None and before is not None and poses[mirrored][1] > MISPOSED:
-            # seen only from the low part's pose and fitting poorly below the cut too (a scan
-            # missing its forefoot does, and its planar end is no ankle cut): the pose before
-            # the cut and the cut rounds' ones are each fitted, and the fit bending the
-            # template least is kept (as for soles: a wrong pose takes far more bending)
-            seen = [before] + seen
-        else:
-            seen = []
+        # not in the restart after a leg's crop: the scan's top is then where the crop cut it
+        start, seen = _match_cut(start, poses, Vn, Ln, names, nx, opts, method, rng, report)
     timings["rigid"] = time.perf_counter() - t_rigid
-    start = this_pose()
     rngs = (rng_surface, rng_affine, rng_fit)
     if seen:                                 # the first pose and at least one cut round's
         n = len(seen)
@@ -405,7 +345,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
             graph_fit, T, mirrored, margin = _pick_by_bending(candidates, Vn, Ln, F, Xn, FX,
                                                               scan_normals, opts, rng_surface, rng_fit,
                                                               report, timings)
-            start = this_pose()
+            start = replace(start, T=T, mirrored=mirrored, margin=margin)
         fit = _deformation(start, Vn, Ln, F, opts, method, one_sided, graph_fit, rngs, report, timings)
     # what the rest reads of the pose kept: the scan as then fitted, the pose, its cut
     X, FX, X_all, FX_all, idx_all = start.X, start.FX, start.X_all, start.FX_all, start.idx_all
@@ -560,6 +500,71 @@ class _ScanPose:
     pose_score: float
     cut: object
     capped: str
+
+
+def _match_cut(s: _ScanPose, poses: dict, Vn, Ln, names, nx, opts: Options, method: str, rng,
+               report):
+    """A scan that ends lower up the leg than the template: fit the template below the cut
+    (core.ankle_cut), the rigid stage again first, and look again from each new pose until
+    the cut settles. Both sides' poses are looked at: the template's extra ankle can win the
+    wrong side, and only the other side's pose then shows the cut. Up comes from the
+    template's foot frame. s: the rigid stage's pose; poses: each side's (pose, score) there.
+
+    Returns (the pose to go on from, [] or the poses a poor fit chooses among by bending:
+    the first and each cut round's on both sides)."""
+    rounds, low_tried, before, seen = 0, False, None, []
+    first = s.mirrored
+    while rounds < CUT_ROUNDS:
+        found = None
+        for side in sorted(poses, key=lambda m: m != first):        # the chosen side first
+            Ms, Ts = (MIRROR if side else np.eye(3)), poses[side][0]
+            found = find_cut(Vn @ Ms.T, names, Ln @ Ms.T, Ts.inverse().apply(s.Xn), s.FX,
+                             None if s.normals is None else s.normals @ Ts.R)
+            if found is not None:
+                break
+        if found is None:
+            if s.cut is None and not low_tried:
+                # no pose shows a cut, but the fit is poor: a scan cut so low that the
+                # template's ankle turned the pose on both sides shows its cut from the
+                # pose of the template's lowest part (core.ankle_cut.MISPOSED)
+                low_tried = True
+                if poses[s.mirrored][1] > MISPOSED:
+                    before = s             # kept to go back to: a cut seen only from
+                    poses = {}             # there must end in a good fit
+                    # the cut is looked for first from the side the low part's fit
+                    # chose (from the whole template's, case_022 at 10 cm went wrong)
+                    first = _rigid_stage(s.Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng,
+                                         s.polish, poses)[1]
+                    continue
+            break
+        rounds += 1
+        if found.scan_cap is not None:
+            X, FX, X_all, FX_all, idx_all, normals = _left_out(
+                ~found.scan_cap, s.X, s.FX, s.X_all, s.FX_all, s.idx_all, s.normals)
+            s = replace(s, X=X, FX=FX, X_all=X_all, FX_all=FX_all, idx_all=idx_all, normals=normals,
+                        Xn=nx.apply(X), polish=_polish_index(len(X), rng),
+                        capped="lid" if found.lid or s.capped == "lid" else "edge")
+        elif s.cut is not None and np.mean(found.template_kept != s.cut.template_kept) < 0.01:
+            s = replace(s, cut=found)
+            break
+        poses = {}
+        report(0.05, "rigid alignment below the ankle cut")
+        T, mirrored, margin, sigma2 = _rigid_stage(s.Xn, Vn[found.template_kept], opts, method, rng,
+                                                   s.polish, poses)
+        s = replace(s, cut=found, T=T, mirrored=mirrored, margin=margin, sigma2=sigma2,
+                    pose_score=poses[mirrored][1])
+        first = mirrored
+        # both sides' poses: the side vote below a low cut can go to the wrong one
+        # (the other side's with no side margin: if it wins, its side was not the rigid vote's)
+        seen += [s] + [replace(s, T=poses[m][0], mirrored=m, pose_score=poses[m][1], margin=0.0)
+                       for m in poses if m != mirrored]
+    if s.cut is not None and before is not None and poses[s.mirrored][1] > MISPOSED:
+        # seen only from the low part's pose and fitting poorly below the cut too (a scan
+        # missing its forefoot does, and its planar end is no ankle cut): the pose before
+        # the cut and the cut rounds' ones are each fitted, and the fit bending the
+        # template least is kept (as for soles: a wrong pose takes far more bending)
+        return s, [before] + seen
+    return s, []
 
 
 @dataclass
