@@ -39,6 +39,10 @@ def world_mesh(obj, depsgraph=None) -> tuple[np.ndarray, np.ndarray | None]:
     M = np.array(ob_eval.matrix_world, dtype=np.float64)
     V = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T + M[:3, 3]
     F = tris.reshape(-1, 3).astype(np.int64) if len(tris) else None
+    if F is not None and np.linalg.det(M[:3, :3]) < 0:
+        # a negative scale (a mirrored object) turns the winding inside out in world space;
+        # Blender shows such an object's normals flipped back, and so do we
+        F = F[:, ::-1].copy()
     return V, F
 
 

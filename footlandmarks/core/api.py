@@ -40,6 +40,7 @@ from .rigid import (Affine, cpd_affine, icp_affine_symmetric, icp_scaled, multi_
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
                            refuse_several_feet, thinned, two_parts, worth_cropping)
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
+from .winding import outward_inputs
 
 METHODS = ("graph", "icp", "cpd")
 CUT_ROUNDS = 3                        # rigid stages run again below a scan's ankle cut, at most
@@ -230,6 +231,8 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
     FX = validate.faces(target_faces, len(X), "target")
     names, L = validate.landmarks(template_landmarks)
     validate.landmarks_near(V, names, L)
+    # the facing test compares normals' sides, which come from the faces' winding
+    F, FX, winding_warnings = outward_inputs(V, F, X, FX)
     report = progress or (lambda f, s: None)
     # one random stream per stage: a stage's subsets then stay the same when another stage's
     # settings change, so comparing two options compares the options, not two new draws
@@ -315,6 +318,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                                      "lacks?) and was left out")
             if floor_share:                # the restart saw the scan without its floor already
                 r.warnings.insert(0, floor_warning(floor_share))
+            r.warnings[:0] = winding_warnings          # and its faces turned outward already
             inner = idx_all[keep]          # the restart's points among the caller's
             r.scan_kept = _mask(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
@@ -373,6 +377,7 @@ def _predict(template_vertices, template_landmarks, target_points, template_face
                          seems_one_sided)
     if floor_share:
         warnings.insert(0, floor_warning(floor_share))
+    warnings[:0] = winding_warnings
     if cut is not None:
         warnings.insert(0, cut_warning(cut, capped))
     landmarks_world = to_world.apply(LYd)

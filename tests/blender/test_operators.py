@@ -501,6 +501,17 @@ def _cube(name, location, scale):
     return ob
 
 
+def test_a_mirrored_object_is_read_with_its_faces_outward(addon):
+    """An object mirrored by a negative scale (a right foot made from a left one) has its
+    winding turned inside out in world space; Blender shows it outward, and world_mesh
+    reads it so (the fit's facing test compares the normals' sides)."""
+    from footlandmarks import convert
+    from footlandmarks.core.winding import outwardness
+    for scale in ((0.1, 0.2, 0.05), (-0.1, 0.2, 0.05), (-0.1, -0.2, -0.05)):
+        V, F = convert.world_mesh(_cube(f"cube {scale}", (1.0, 2.0, 3.0), scale))
+        assert outwardness(V, F) > 0.5
+
+
 def test_add_landmark_at_the_cursor_annotates_the_surface(addon):
     """Annotating by hand: the 3D cursor near the mesh, a name, Add at Cursor: a landmark
     Empty on the surface point nearest the cursor (in world space, the object moved and
