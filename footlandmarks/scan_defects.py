@@ -114,3 +114,12 @@ def add_noise(points, sigma, seed=0):
     """The points with isotropic Gaussian noise of `sigma` (per axis) added: a noisier scanner
     (footbench's cases already carry 0.3 mm)."""
     return points + np.random.default_rng(seed).normal(0.0, sigma, np.shape(points))
+
+
+def wind_faces(faces, share=1.0, seed=0):
+    """The faces with `share` of them (at random; 1: all) wound the other way round: a scan
+    exported inside out, or a broken export with faces against their neighbours."""
+    F = np.array(faces)
+    flip = np.ones(len(F), bool) if share >= 1.0 else np.random.default_rng(seed).random(len(F)) < share
+    F[flip] = F[flip][:, ::-1]
+    return F

@@ -17,10 +17,12 @@ next to the clean cases, with the median seconds per case:
         --sigmas 0.001,0.002,0.003
     .venv/bin/python tools/scan_defects.py touching ../shared/footbench/standard --cases 10 \\
         --gaps 0,0.005,-0.005
+    .venv/bin/python tools/scan_defects.py winding ../shared/footbench/standard --cases 8
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
-foot, the one the template's side keeps. A hole is cut around a true landmark; the table then also says how often
+foot, the one the template's side keeps. `winding` runs on the first N *mesh* cases (a
+point cloud has no winding): inside out, and half the faces flipped at random. A hole is cut around a true landmark; the table then also says how often
 that landmark was flagged as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
 """
@@ -64,6 +66,10 @@ def settings(a, other):
                 out.append((f"cut {100 * h:.0f} cm up, {'capped' if cap else 'open'}",
                             lambda m, g, lm, h=h, cap=cap: scan_defects.cut_ankle(m.vertices, m.faces, g, lm,
                                                                                   h, cap), None))
+    elif a.defect == "winding":
+        out.append(("inside out", lambda m, g, lm: (m.vertices, scan_defects.wind_faces(m.faces)), None))
+        out.append(("half the faces flipped",
+                    lambda m, g, lm: (m.vertices, scan_defects.wind_faces(m.faces, 0.5)), None))
     elif a.defect == "floor":
         for n in _floats(a.points):
             out.append((f"floor of {int(n)} points",
@@ -86,7 +92,8 @@ def _floats(text):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching"])
+    ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
+                                           "winding"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -109,7 +116,10 @@ def main(argv=None):
     errors = {label: [] for label, _, _ in rows}
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
-    cases = list(suite.iter_cases(a.suite, a.cases + 1 if a.defect == "touching" else a.cases))
+    if a.defect == "winding":
+        cases = [c for c in suite.iter_cases(a.suite) if c[1].faces is not None][:a.cases]
+    else:
+        cases = list(suite.iter_cases(a.suite, a.cases + 1 if a.defect == "touching" else a.cases))
     for i, (cid, mesh, truth, to_mm) in enumerate(cases[:a.cases]):
         g = {k: np.asarray(v, float) for k, v in truth["landmarks"].items()}
         nxt = cases[(i + 1) % len(cases)]

@@ -6,15 +6,8 @@ from footlandmarks.core import predict_landmarks
 from footlandmarks.core.geometry import faces_within
 from footlandmarks.core.landmarks import landmark_error
 from footlandmarks.core.winding import consistent_winding, outward_winding, outwardness
-from footlandmarks.scan_defects import upright
+from footlandmarks.scan_defects import upright, wind_faces
 from tests.conftest import load_case
-
-
-def _mixed(F, seed=0):
-    F = F.copy()
-    k = np.random.default_rng(seed).random(len(F)) < 0.5
-    F[k] = F[k][:, ::-1]
-    return F
 
 
 def _differ(A, B):
@@ -25,7 +18,7 @@ def test_a_mixed_winding_is_made_consistent(template_2k):
     """Half the template's faces flipped at random: one consistent winding again (the
     original or its reverse, as the first face had it)."""
     V, F, _ = template_2k
-    got = consistent_winding(_mixed(F))
+    got = consistent_winding(wind_faces(F, 0.5))
     assert min(_differ(got, F), _differ(got, F[:, ::-1])) == 0.0
     assert np.array_equal(consistent_winding(F), F)
 
@@ -43,7 +36,7 @@ def test_scans_inside_out_or_mixed_are_turned_outward_and_soles_too(template_5k,
         assert outwardness(X, F) > 0.1
         assert np.array_equal(outward_winding(X, F), F)
         assert _differ(outward_winding(X, F[:, ::-1]), F) < 0.003
-        assert _differ(outward_winding(X, _mixed(F)), F) < 0.003
+        assert _differ(outward_winding(X, wind_faces(F, 0.5)), F) < 0.003
 
 
 def test_a_flat_patch_keeps_its_winding():
