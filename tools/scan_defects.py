@@ -22,13 +22,15 @@ next to the clean cases, with the median seconds per case:
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
 foot, the one the template's side keeps. `winding` runs on the first N *mesh* cases (a
-point cloud has no winding): inside out, and half the faces flipped at random. A hole is cut around a true landmark; the table then also says how often
-that landmark was flagged as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
+point cloud has no winding): inside out, and half the faces flipped at random. A hole is
+cut around a true landmark; the table then also says how often that landmark was flagged
+as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import time
@@ -117,7 +119,8 @@ def main(argv=None):
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
     if a.defect == "winding":
-        cases = [c for c in suite.iter_cases(a.suite) if c[1].faces is not None][:a.cases]
+        cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
+                                      a.cases))
     else:
         cases = list(suite.iter_cases(a.suite, a.cases + 1 if a.defect == "touching" else a.cases))
     for i, (cid, mesh, truth, to_mm) in enumerate(cases[:a.cases]):

@@ -60,44 +60,41 @@ def consistent_winding(F: np.ndarray) -> np.ndarray:
 
 
 def outward_winding(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """consistent_winding(F), each connected part then turned so that its normals point
-    away from its centroid on the whole (the sign of the area-weighted sum of
-    (face centre - centroid) . face normal, as a share of its magnitude; parts below
-    OUTWARD_MIN either way are left as they were)."""
+    """consistent_winding(F), each connected part then turned where its outwardness is below
+    -OUTWARD_MIN (parts within OUTWARD_MIN of 0 either way are left as they were)."""
     F = consistent_winding(F)
     if len(F) == 0:
         return F
-    V = np.asarray(V, float)
     n_parts, part = connected_components(
         coo_matrix((np.ones(2 * len(F)), (np.r_[F[:, 0], F[:, 1]], np.r_[F[:, 1], F[:, 2]])),
                    shape=(len(V), len(V))), directed=False)
     fpart = part[F[:, 0]]
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    n = np.cross(b - a, c - a)                     # twice the area, along the face normal
-    centre = (a + b + c) / 3.0
-    area = np.linalg.norm(n, axis=1)
-    w = np.bincount(fpart, area, n_parts)
-    centroid = np.stack([np.bincount(fpart, area * centre[:, i], n_parts) for i in range(3)], 1)
-    centroid /= np.maximum(w, 1e-300)[:, None]
-    r = centre - centroid[fpart]
-    s = np.bincount(fpart, np.einsum("ij,ij->i", r, n), n_parts)
-    mag = np.bincount(fpart, np.linalg.norm(r, axis=1) * area, n_parts)
-    inward = s < -OUTWARD_MIN * np.maximum(mag, 1e-300)
-    turn = inward[fpart]
+    turn = (_outwardness(V, F, fpart, n_parts) < -OUTWARD_MIN)[fpart]
     F = F.copy()
     F[turn] = F[turn][:, ::-1]
     return F
 
 
 def outwardness(V: np.ndarray, F: np.ndarray) -> float:
-    """The whole mesh's share described in outward_winding (diagnostics and tests)."""
+    """How far the whole mesh's normals point away from its centroid: the area-weighted sum
+    of (face centre - centroid) . face normal as a share of its magnitude (whole feet about
+    0.5, open sole bowls 0.16-0.31, inside out the same below 0, a flat patch about 0)."""
+    return float(_outwardness(V, F, np.zeros(len(F), int), 1)[0])
+
+
+def _outwardness(V, F, fpart, n_parts) -> np.ndarray:
+    """outwardness of each part (fpart: the part of each face), about its own centroid."""
     V = np.asarray(V, float)
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    n = np.cross(b - a, c - a)
+    n = np.cross(b - a, c - a)                     # twice the area, along the face normal
     centre = (a + b + c) / 3.0
     area = np.linalg.norm(n, axis=1)
-    r = centre - (area[:, None] * centre).sum(0) / area.sum()
-    return float(np.einsum("ij,ij->i", r, n).sum() / (np.linalg.norm(r, axis=1) * area).sum())
+    w = np.bincount(fpart, area, n_parts)
+    centroid = np.stack([np.bincount(fpart, area * centre[:, i], n_parts) for i in range(3)], 1)
+    r = centre - (centroid / np.maximum(w, 1e-300)[:, None])[fpart]
+    s = np.bincount(fpart, np.einsum("ij,ij->i", r, n), n_parts)
+    mag = np.bincount(fpart, np.linalg.norm(r, axis=1) * area, n_parts)
+    return s / np.maximum(mag, 1e-300)
 
 
 TURNED_WARN = 0.01    # a share of faces turned past this is worth a warning
