@@ -28,7 +28,8 @@ from .correspondences import Matching, TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
 from .errors import FootLandmarksError, InputError, SeveralPartsError
 from .geometry import (MIRROR, Similarity, even_subsample, faces_within, normalizing_similarity,
-                       point_cloud_normals, spatial_order, subsample, vertex_normals)
+                       open_edge_vertices, point_cloud_normals, spatial_order, subsample,
+                       vertex_normals)
 from .graph import build_graph, deform
 from .leg import above_with_leg
 from .measurements import FRAME_NEEDS, foot_frame, foot_measurements
@@ -603,6 +604,13 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
     target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
         normals=None if s.normals is None else s.normals @ s.T.R)
+    if method == "graph" and opts.skip_open_edge and graph_fit is None:
+        target.edge = scan_edge(s.X, s.FX, s.X_all, s.FX_all)
+        if target.edge is not None:
+            # the template beyond the scan's open edge (closest scan point on it) is left out of
+            # the affine and the graph's data terms from the start: the scanner never saw it
+            beyond = target.edge[target.tree.query(Vw)[1]]
+            fitted = ~beyond if fitted is None else fitted & ~beyond
     A4 = None
     energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
     Y, LY = Vw, Lw
@@ -635,6 +643,25 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         Yd, LYd = Y, LY
         fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
     return _Deformation(M, Vw, Xw, target, Yd, LYd, fit_pts, energy, trace, iterations, bending, A4)
+
+
+def scan_edge(X, FX, X_all, FX_all):
+    """Per point of the scan X: on its mesh's open edge, or None (a point cloud, a closed mesh).
+    X may be a uniform subset of the mesh X_all (a dense scan, thinned): its points within one
+    spacing of the whole mesh's edge then stand for it, as a subset keeps few edge vertices."""
+    if FX is not None:
+        edge = open_edge_vertices(len(X), FX)
+    elif FX_all is not None and X_all is not X:
+        E = X_all[open_edge_vertices(len(X_all), FX_all)]
+        if not len(E):
+            return None
+        tree = cKDTree(X)
+        spacing = float(np.median(tree.query(X[::max(1, len(X) // 5000)], k=2)[0][:, 1]))
+        edge = np.zeros(len(X), bool)
+        edge[np.unique(np.concatenate(tree.query_ball_point(E, spacing)).astype(np.int64))] = True
+    else:
+        return None
+    return edge if edge.any() else None
 
 
 def _left_out(keep, X, FX, X_all, FX_all, idx_all, normals):
@@ -832,7 +859,8 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
 
 def _stages(opts: Options, coarse=None) -> list[Stage]:
     """The stiffness schedule as stages; the first coarse_stages run on the coarse points."""
-    m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust)
+    m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust,
+                 skip_edge=opts.skip_open_edge)
     hybrid = opts.solver == "hybrid"
     out = []
     for i, f in enumerate(opts.stiffness_schedule):

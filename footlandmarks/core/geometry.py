@@ -160,6 +160,19 @@ def faces_within(F: np.ndarray | None, keep: np.ndarray) -> np.ndarray | None:
     return new[F[ok]] if ok.any() else None
 
 
+def open_edge_vertices(n: int, F: np.ndarray) -> np.ndarray:
+    """Per vertex: does it lie on an edge that only one triangle uses (the mesh's open edge:
+    an ankle opening, a hole, a sole the scanner never saw)."""
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    key = e[:, 0].astype(np.int64) * n + e[:, 1]
+    u, count = np.unique(key, return_counts=True)
+    once = u[count == 1]
+    out = np.zeros(n, bool)
+    out[once // n] = True
+    out[once % n] = True
+    return out
+
+
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals of a triangle mesh (unit length; zero where undefined)."""
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])

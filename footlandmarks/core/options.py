@@ -41,6 +41,9 @@ class Options:
                                       # of this many (None = all): as accurate, 300k points
                                       # 6 s -> ~1.6 s; measurements still use a whole mesh
     robust: bool = True               # Welsch-weighted pairs + facing test (outliers, partial scans)
+    skip_open_edge: bool = True       # a mesh scan with an open edge (a sole or patch the scanner
+                                      # never saw): template points whose closest scan point is
+                                      # on that edge pair with nothing (ours)
     # --- initial alignment
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
                                       # "same" as the template (paper), or "mirrored"
@@ -87,6 +90,7 @@ class Options:
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
+                       skip_open_edge=False,
                        pick_by_bending=False, max_bending=None, coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
