@@ -3,7 +3,7 @@ noise.
 
 footbench's targets are clean whole feet cut like the template. Real scans
 reach higher up the leg or are cut lower at the ankle (often closed there with a flat
-cap), stand on a floor, miss patches. These functions add
+cap), stand on a floor (whose sole the scanner then never sees), miss patches. These functions add
 such defects to a case (its ground truth is unchanged: the foot itself is not
 moved), so the tests and `tools/scan_defects.py` can measure what each does
 to the landmarks. Sizes are in metres, footbench's units.
@@ -75,6 +75,17 @@ def cut_ankle(points, faces, truth_landmarks, template_landmarks, height, cap=Tr
     cw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) < 0
     tri[cw] = tri[cw][:, ::-1]                      # counter-clockwise seen from above: facing up
     return T.apply(np.vstack([Y, lid])), np.vstack([F, tri + len(Y)])
+
+
+def without_sole(points, faces, truth_landmarks, template_landmarks, facing_down=-0.3):
+    """(points, faces): the case as a scanner sees a foot standing on an opaque floor, from
+    above and around: the vertices whose normal faces down more than `facing_down` (the z of
+    the unit normal, upright; -0.3: past 17 degrees below level) left out, so the sole and
+    the heel's and arch's undersides are missing and the mesh is open there. Needs faces."""
+    from .core.geometry import vertex_normals
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    keep = vertex_normals(Xt, faces)[:, 2] > facing_down
+    return T.apply(Xt[keep]), faces_within(faces, keep)
 
 
 def add_floor(points, truth_landmarks, template_landmarks, n=5000, seed=0, foot=None):

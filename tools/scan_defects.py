@@ -18,11 +18,15 @@ next to the clean cases, with the median seconds per case:
     .venv/bin/python tools/scan_defects.py touching ../shared/footbench/standard --cases 10 \\
         --gaps 0,0.005,-0.005
     .venv/bin/python tools/scan_defects.py winding ../shared/footbench/standard --cases 8
+    .venv/bin/python tools/scan_defects.py sole ../shared/footbench/standard --cases 10 \\
+        --facing-down=-0.3,0
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
 foot, the one the template's side keeps. `winding` runs on the first N *mesh* cases (a
-point cloud has no winding): inside out, and half the faces flipped at random. A hole is
+point cloud has no winding): inside out, and half the faces flipped at random. `sole` too:
+the vertices facing down past a limit left out (a foot standing on an opaque floor), as a
+mesh and as bare points. A hole is
 cut around a true landmark; the table then also says how often that landmark was flagged
 as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
@@ -72,6 +76,13 @@ def settings(a, other):
         out.append(("inside out", lambda m, g, lm: (m.vertices, scan_defects.wind_faces(m.faces)), None))
         out.append(("half the faces flipped",
                     lambda m, g, lm: (m.vertices, scan_defects.wind_faces(m.faces, 0.5)), None))
+    elif a.defect == "sole":
+        for down in _floats(a.facing_down):
+            label = f"no sole (facing down past {np.degrees(np.arcsin(-down)):.0f} deg)"
+            out.append((label, lambda m, g, lm, d=down: scan_defects.without_sole(m.vertices, m.faces, g, lm,
+                                                                                  d), None))
+            out.append((label + ", points", lambda m, g, lm, d=down: (scan_defects.without_sole(
+                m.vertices, m.faces, g, lm, d)[0], None), None))
     elif a.defect == "floor":
         for n in _floats(a.points):
             out.append((f"floor of {int(n)} points",
@@ -95,7 +106,7 @@ def _floats(text):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
-                                           "winding"])
+                                           "winding", "sole"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -106,6 +117,8 @@ def main(argv=None):
     ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
     ap.add_argument("--radius", type=float, default=0.03, help="hole radius (m)")
     ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
+    ap.add_argument("--facing-down", default="-0.3,0",
+                    help="sole: vertices whose upright normal's z is below this are not seen")
     ap.add_argument("--gaps", default="0,0.005,-0.005", help="between two touching feet (m)")
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
@@ -118,7 +131,7 @@ def main(argv=None):
     errors = {label: [] for label, _, _ in rows}
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
-    if a.defect == "winding":
+    if a.defect in ("winding", "sole"):
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:

@@ -606,6 +606,17 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         normals=None if s.normals is None else s.normals @ s.T.R)
     if method == "graph" and opts.skip_open_edge and graph_fit is None:
         target.edge = scan_edge(s.X, s.FX, s.X_all, s.FX_all)
+        if target.edge is not None and s.cut is not None:
+            # a cut's own rim stays: the template above the cut is left out already, and the
+            # pairs onto the rim hold the kept template's top to it (without this, 8 cm cuts
+            # scored 0.03-0.09 mm worse). The rim: the edge whose nearest template vertex is
+            # left out or within RIM_BAND of one that is.
+            kept = s.cut.template_kept
+            near_cut = ~kept
+            near_cut[kept] = cKDTree(Vw[~kept]).query(Vw[kept])[0] < RIM_BAND
+            on = np.flatnonzero(target.edge)
+            target.edge[on[near_cut[cKDTree(Vw).query(Xw[on])[1]]]] = False
+            target.edge = target.edge if target.edge.any() else None
         if target.edge is not None:
             # the template beyond the scan's open edge (closest scan point on it) is left out of
             # the affine and the graph's data terms from the start: the scanner never saw it
@@ -643,6 +654,10 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         Yd, LYd = Y, LY
         fit_pts = Yd[even_subsample(Yd, 4000, rng_fit)]
     return _Deformation(M, Vw, Xw, target, Yd, LYd, fit_pts, energy, trace, iterations, bending, A4)
+
+
+RIM_BAND = 0.04    # a cut scan's open edge within this of the template the cut left out (template
+                   # lengths, ~1 cm) is the cut's rim, not a part the scanner missed
 
 
 def scan_edge(X, FX, X_all, FX_all):

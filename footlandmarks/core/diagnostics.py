@@ -33,6 +33,10 @@ def diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     # meshes; the cut-off big and second toe tips of 20 cut scans: 2.7 x or more, median 4-5 x)
     beside = BESIDE_LIMIT * target.spacing
     over = offsets(LYd, target)[2] <= beside
+    if target.edge is not None:
+        # a mesh's open edge is known: a landmark whose nearest scan point is on it lies past it
+        # (a lowest heel point under a scan without its sole sits 5 mm beside the wall's edge)
+        over &= ~target.edge[target.tree.query(LYd)[1]]
     covered = (d_fit <= near) & (beside_fit <= beside)
     return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
             "residual": float(np.median(d_fit)), "coverage": float(np.mean(covered)),

@@ -1,0 +1,86 @@
+"""Scans with an open edge: a sole, a hole or a patch the scanner never saw.
+
+A template point whose closest scan point lies on the scan mesh's open edge is beyond the
+edge, over a part the scan does not show; pulled to the edge, it would drag the template's
+unseen part onto the scan's walls. Such pairs are dropped (Options.skip_open_edge).
+"""
+import numpy as np
+import pytest
+
+from footlandmarks.core import Options, predict_landmarks
+from footlandmarks.core.api import scan_edge
+from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
+from footlandmarks.core.geometry import open_edge_vertices
+from footlandmarks.core.landmarks import landmark_error
+from footlandmarks.scan_defects import without_sole
+from tests.conftest import load_case
+
+
+def grid_patch(n=11):
+    """A flat square mesh over [0, 1]^2 at z = 0, facing up: n x n vertices."""
+    u = np.linspace(0.0, 1.0, n)
+    X = np.stack(np.meshgrid(u, u, indexing="ij"), axis=-1).reshape(-1, 2)
+    X = np.c_[X, np.zeros(len(X))]
+    i = np.arange(n * n).reshape(n, n)
+    a, b, c, d = i[:-1, :-1].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel(), i[:-1, 1:].ravel()
+    return X, np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+
+
+def test_open_edge_vertices_are_those_of_edges_one_triangle_uses():
+    tetra = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    assert not open_edge_vertices(4, tetra).any()                  # closed
+    assert open_edge_vertices(4, tetra[1:]).tolist() == [True, True, True, False]   # a face gone
+    X, F = grid_patch()
+    on_rim = (X[:, 0] % 1.0 == 0) | (X[:, 1] % 1.0 == 0)
+    assert (open_edge_vertices(len(X), F) == on_rim).all()
+
+
+def test_pairs_onto_the_scans_open_edge_are_dropped():
+    X, F = grid_patch()
+    target = TargetSurface.build(X, F)
+    target.edge = open_edge_vertices(len(X), F)
+    inside = np.array([[0.5, 0.5, 0.02], [0.3, 0.7, -0.02]])
+    beyond = np.array([[1.2, 0.5, -0.05], [0.5, -0.3, 0.0]])        # past the patch's rim
+    V = np.vstack([inside, beyond])
+    N = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    _, rho, _, _ = correspondences(V, N, target, Matching(robust=True, skip_edge=True))
+    assert (rho[:2] > 0).all() and (rho[2:] == 0).all()
+    _, rho, _, _ = correspondences(V, N, target, Matching(robust=True, skip_edge=False))
+    assert (rho > 0).all()
+
+
+@pytest.fixture(scope="module")
+def soleless(template_5k, standard_dir):
+    """case_005 as a scanner sees a foot standing on a floor: no vertex facing down past 17
+    degrees (29 % of them), the mesh open there."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_005")
+    X, FX = without_sole(m.vertices, m.faces, truth["landmarks"], lm)
+    assert 0.6 < len(X) / len(m.vertices) < 0.8
+    return X, FX, truth
+
+
+@pytest.mark.parametrize("max_scan_points", [50000, 3000])
+def test_a_scan_missing_its_sole_keeps_the_sole_where_the_foot_has_it(template_5k, soleless,
+                                                                      max_scan_points):
+    """Before, the template's sole rose into the foot (6.9 mm over twelve such cases, the
+    lowest heel point 15-21 mm off, up); now 3.7 (case_005: 7.1 -> 3.7). 3000: the scan
+    thinned to a subset, which keeps only some of the edge's vertices."""
+    V, F, lm = template_5k
+    X, FX, truth = soleless
+    opts = Options(max_scan_points=max_scan_points)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, options=opts)
+    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
+    assert err < 5.5 and per["lower_heel"] < 12.0
+    assert not r.landmark_in_scan["lower_heel"]
+
+
+def test_a_thinned_mesh_knows_its_open_edge_from_the_whole_mesh():
+    X, F = grid_patch(41)
+    keep = np.random.default_rng(0).permutation(len(X))[:400]
+    edge = scan_edge(X[keep], None, X, F)
+    rim = np.minimum(X[keep, :2], 1.0 - X[keep, :2]).min(axis=1)
+    assert edge[rim == 0].all() and not edge[rim > 0.06].any()
+    assert scan_edge(X[keep], None, X[keep], None) is None            # a point cloud: not known
+    closed = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    assert scan_edge(np.eye(4)[:, :3], closed, None, None) is None
