@@ -78,7 +78,7 @@ def settings(a, other):
                     lambda m, g, lm: (m.vertices, scan_defects.wind_faces(m.faces, 0.5)), None))
     elif a.defect == "sole":
         for down in _floats(a.facing_down):
-            label = f"no sole (facing down past {np.degrees(np.arcsin(-down)):.0f} deg)"
+            label = f"no sole (normals {abs(np.degrees(np.arcsin(-down))):.0f}+ deg below level)"
             out.append((label, lambda m, g, lm, d=down: scan_defects.without_sole(m.vertices, m.faces, g, lm,
                                                                                   d), None))
             out.append((label + ", points", lambda m, g, lm, d=down: (scan_defects.without_sole(

@@ -12,7 +12,7 @@ from footlandmarks.core.api import scan_edge
 from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
 from footlandmarks.core.geometry import open_edge_vertices
 from footlandmarks.core.landmarks import landmark_error
-from footlandmarks.scan_defects import without_sole
+from footlandmarks.scan_defects import cut_ankle, without_sole
 from tests.conftest import load_case
 
 
@@ -73,6 +73,18 @@ def test_a_scan_missing_its_sole_keeps_the_sole_where_the_foot_has_it(template_5
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
     assert err < 5.5 and per["lower_heel"] < 12.0
     assert not r.landmark_in_scan["lower_heel"]
+
+
+def test_a_scan_cut_at_the_ankle_and_missing_its_sole_keeps_its_sole(template_5k, standard_dir):
+    """The usual phone scan: open at 10 cm and no sole. The cut's rim is the cut handling's
+    (not skipped); the rest of the edge is. case_005: 6.35 mm before, 4.05 now."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_005")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.10, cap=False)
+    X, FX = without_sole(X, FX, truth["landmarks"], lm)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.5
+    assert any("cut lower at the ankle" in w for w in r.warnings)
 
 
 def test_a_thinned_mesh_knows_its_open_edge_from_the_whole_mesh():
