@@ -620,8 +620,11 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         if target.edge is not None:
             # the template beyond the scan's open edge (closest scan point on it) is left out of
             # the affine and the graph's data terms from the start: the scanner never saw it
-            beyond = target.edge[target.tree.query(Vw)[1]]
-            fitted = ~beyond if fitted is None else fitted & ~beyond
+            seen = ~target.edge[target.tree.query(Vw)[1]]
+            if fitted is not None:
+                seen &= fitted
+            if seen.mean() >= MIN_SEEN:      # a patch of a foot keeps its pairs' skip only
+                fitted = seen
     A4 = None
     energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
     Y, LY = Vw, Lw
@@ -660,6 +663,11 @@ RIM_BAND = 0.04    # a cut scan's open edge within this of the template the cut 
                    # lengths, ~1 cm) is the cut's rim, not a part the scanner missed
 
 
+MAX_EDGE_SHARE = 0.5
+MIN_SEEN = 0.2     # the template beyond an open edge is left out of the fit only while this much
+                   # of it stays (sole-less scans keep 60-75 %)
+
+
 def scan_edge(X, FX, X_all, FX_all):
     """Per point of the scan X: on its mesh's open edge, or None (a point cloud, a closed mesh).
     X may be a uniform subset of the mesh X_all (a dense scan, thinned): its points within one
@@ -676,7 +684,9 @@ def scan_edge(X, FX, X_all, FX_all):
         edge[np.unique(np.concatenate(tree.query_ball_point(E, spacing)).astype(np.int64))] = True
     else:
         return None
-    return edge if edge.any() else None
+    # a triangle soup (an STL whose triangles share no vertices) has every vertex on an edge:
+    # no edge is known then (a scan without its sole has 12-16 % of its vertices on it)
+    return edge if edge.any() and edge.mean() <= MAX_EDGE_SHARE else None
 
 
 def _left_out(keep, X, FX, X_all, FX_all, idx_all, normals):

@@ -96,3 +96,19 @@ def test_a_thinned_mesh_knows_its_open_edge_from_the_whole_mesh():
     assert scan_edge(X[keep], None, X[keep], None) is None            # a point cloud: not known
     closed = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
     assert scan_edge(np.eye(4)[:, :3], closed, None, None) is None
+
+
+def test_a_triangle_soup_is_not_taken_for_all_edge(template_2k, standard_dir):
+    """An STL read without merging its vertices: every triangle has its own three, so every
+    vertex lies on an edge one triangle uses. No edge is known then; the fit is as without
+    skip_open_edge (with every pair skipped nothing would be fitted)."""
+    V, F, lm = template_2k
+    m, truth = load_case(standard_dir, "case_004")
+    soup = m.vertices[m.faces].reshape(-1, 3)
+    faces = np.arange(len(soup)).reshape(-1, 3)
+    assert scan_edge(soup, faces, soup, faces) is None
+    r = predict_landmarks(V, lm, soup, template_faces=F, target_faces=faces)
+    off = predict_landmarks(V, lm, soup, template_faces=F, target_faces=faces,
+                            options=Options(skip_open_edge=False))
+    assert all(np.allclose(r.landmarks[n], off.landmarks[n]) for n in lm)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
