@@ -605,26 +605,7 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
         normals=None if s.normals is None else s.normals @ s.T.R)
     if method == "graph" and opts.skip_open_edge and graph_fit is None:
-        target.edge = scan_edge(s.X, s.FX, s.X_all, s.FX_all)
-        if target.edge is not None and s.cut is not None:
-            # a cut's own rim stays: the template above the cut is left out already, and the
-            # pairs onto the rim hold the kept template's top to it (without this, 8 cm cuts
-            # scored 0.03-0.09 mm worse). The rim: the edge whose nearest template vertex is
-            # left out or within RIM_BAND of one that is.
-            kept = s.cut.template_kept
-            near_cut = ~kept
-            near_cut[kept] = cKDTree(Vw[~kept]).query(Vw[kept])[0] < RIM_BAND
-            on = np.flatnonzero(target.edge)
-            target.edge[on[near_cut[cKDTree(Vw).query(Xw[on])[1]]]] = False
-            target.edge = target.edge if target.edge.any() else None
-        if target.edge is not None:
-            # the template beyond the scan's open edge (closest scan point on it) is left out of
-            # the affine and the graph's data terms from the start: the scanner never saw it
-            seen = ~target.edge[target.tree.query(Vw)[1]]
-            if fitted is not None:
-                seen &= fitted
-            if seen.mean() >= MIN_SEEN:      # a patch of a foot keeps its pairs' skip only
-                fitted = seen
+        fitted = _skip_open_edge(s, Vw, Xw, target, fitted)
     A4 = None
     energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
     Y, LY = Vw, Lw
@@ -659,13 +640,36 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
     return _Deformation(M, Vw, Xw, target, Yd, LYd, fit_pts, energy, trace, iterations, bending, A4)
 
 
-RIM_BAND = 0.04    # a cut scan's open edge within this of the template the cut left out (template
-                   # lengths, ~1 cm) is the cut's rim, not a part the scanner missed
+RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
+                       # (template lengths, ~1 cm) is the cut's rim, not a part the scanner missed
+MAX_EDGE_SHARE = 0.5   # more of the scan on an edge is a triangle soup: no edge is known
+MIN_SEEN = 0.2         # the template beyond an open edge is left out of the fit only while this
+                       # much of it stays (sole-less scans keep 60-75 %)
 
 
-MAX_EDGE_SHARE = 0.5
-MIN_SEEN = 0.2     # the template beyond an open edge is left out of the fit only while this much
-                   # of it stays (sole-less scans keep 60-75 %)
+def _skip_open_edge(s: _ScanPose, Vw, Xw, target: TargetSurface, fitted):
+    """Set target.edge (the pairs onto it are dropped in every ICP iteration) and return the
+    template vertices the data terms see: fitted (None: all) less those beyond the edge."""
+    target.edge = scan_edge(s.X, s.FX, s.X_all, s.FX_all)
+    if target.edge is not None and s.cut is not None:
+        # a cut's own rim stays: the template above the cut is left out already, and the
+        # pairs onto the rim hold the kept template's top to it (without this, 8 cm cuts
+        # scored 0.03-0.09 mm worse). The rim: the edge whose nearest template vertex is
+        # left out or within RIM_BAND of one that is.
+        kept = s.cut.template_kept
+        near_cut = ~kept
+        near_cut[kept] = cKDTree(Vw[~kept]).query(Vw[kept])[0] < RIM_BAND
+        on = np.flatnonzero(target.edge)
+        target.edge[on[near_cut[cKDTree(Vw).query(Xw[on])[1]]]] = False
+        target.edge = target.edge if target.edge.any() else None
+    if target.edge is None:
+        return fitted
+    # the template beyond the scan's open edge (closest scan point on it) is left out of the
+    # affine and the graph's data terms from the start: the scanner never saw it
+    seen = ~target.edge[target.tree.query(Vw)[1]]
+    if fitted is not None:
+        seen &= fitted
+    return seen if seen.mean() >= MIN_SEEN else fitted   # a patch of a foot: the pairs' skip only
 
 
 def scan_edge(X, FX, X_all, FX_all):
@@ -884,8 +888,7 @@ def _graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, t
 
 def _stages(opts: Options, coarse=None) -> list[Stage]:
     """The stiffness schedule as stages; the first coarse_stages run on the coarse points."""
-    m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust,
-                 skip_edge=opts.skip_open_edge)
+    m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust)
     hybrid = opts.solver == "hybrid"
     out = []
     for i, f in enumerate(opts.stiffness_schedule):

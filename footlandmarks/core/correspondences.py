@@ -42,8 +42,9 @@ class TargetSurface:
                                      # (reverse pairs); None = all
     sided: np.ndarray | None = None  # per point: its normal's side is known (None: all or none,
                                      # as ``oriented`` says)
-    edge: np.ndarray | None = None   # per point: on the scan mesh's open edge (None: not known,
-                                     # as for a point cloud)
+    edge: np.ndarray | None = None   # per point: on the scan mesh's open edge, where forward
+                                     # pairs are dropped (None: not known, as for a point cloud,
+                                     # or not skipped: Options.skip_open_edge)
 
     def __post_init__(self):
         if self.pull is None:
@@ -108,7 +109,6 @@ class Matching:
     robust: bool = False          # Welsch weights with an adaptive scale, and the facing test
     nu_factor: float = 3.0        # robust: nu = nu_factor x median scan -> template distance
     max_angle_deg: float = 60.0   # robust: forward pairs whose normals differ more are dropped
-    skip_edge: bool = False       # forward pairs onto the target's open edge are dropped
 
 
 def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface, m: Matching,
@@ -139,7 +139,7 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
         if Nd is not None:
             sided = target.oriented if target.sided is None else target.sided[j]
             rho[_facing_cos(Nd, target.normals[j], sided) < np.cos(np.radians(m.max_angle_deg))] = 0.0
-    if m.skip_edge and target.edge is not None:
+    if target.edge is not None:
         # a template point whose closest scan point is on the scan's open edge lies beyond it,
         # over what the scanner never saw (a sole, a hole): pulled to the edge, it drags the
         # template's unseen part up onto the scan's walls (soles left out: 6.9 -> 3.7 mm)

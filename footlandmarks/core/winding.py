@@ -52,7 +52,7 @@ def consistent_winding(F: np.ndarray) -> np.ndarray:
     root = np.full(n_parts, m)
     np.minimum.at(root, part, np.arange(m))        # the first face of each part
     root_comp = comp[root[part]]
-    orientable = comp[root[part]] != comp[root[part] + m]
+    orientable = root_comp != comp[root[part] + m]
     flip = orientable & (comp[np.arange(m) + m] == root_comp)
     out = F.copy()
     out[flip] = out[flip][:, ::-1]

@@ -43,9 +43,10 @@ def test_pairs_onto_the_scans_open_edge_are_dropped():
     beyond = np.array([[1.2, 0.5, -0.05], [0.5, -0.3, 0.0]])        # past the patch's rim
     V = np.vstack([inside, beyond])
     N = np.tile([0.0, 0.0, 1.0], (len(V), 1))
-    _, rho, _, _ = correspondences(V, N, target, Matching(robust=True, skip_edge=True))
+    _, rho, _, _ = correspondences(V, N, target, Matching(robust=True))
     assert (rho[:2] > 0).all() and (rho[2:] == 0).all()
-    _, rho, _, _ = correspondences(V, N, target, Matching(robust=True, skip_edge=False))
+    target.edge = None                                           # not known, or not skipped
+    _, rho, _, _ = correspondences(V, N, target, Matching(robust=True))
     assert (rho > 0).all()
 
 
