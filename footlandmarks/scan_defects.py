@@ -1,5 +1,5 @@
-"""Scanner defects added to footbench cases: more leg, less ankle, a floor, a second foot, a hole,
-noise.
+"""Scanner defects added to footbench cases: more leg, less ankle, a floor, a second foot, a hole or
+many, noise.
 
 footbench's targets are clean whole feet cut like the template. Real scans
 reach higher up the leg or are cut lower at the ankle (often closed there with a flat
@@ -119,6 +119,15 @@ def cut_hole(points, faces, centre, radius):
     keep = np.linalg.norm(points - np.asarray(centre, float), axis=1) > radius
     return points[keep], faces_within(faces, keep)
 
+
+def random_holes(points, faces, count, radius, seed=0):
+    """(points, faces) with `count` holes of `radius` around scan points drawn at random (a
+    scanner mesh riddled with small patches it missed: shine, hair, occlusion)."""
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(seed)
+    centres = points[rng.choice(len(points), min(count, len(points)), replace=False)]
+    keep = cKDTree(centres).query(points)[0] > radius
+    return points[keep], faces_within(faces, keep)
 
 
 def add_noise(points, sigma, seed=0):

@@ -13,6 +13,8 @@ next to the clean cases, with the median seconds per case:
         --points 750,5000
     .venv/bin/python tools/scan_defects.py hole ../shared/footbench/standard --cases 10 \\
         --radius 0.03 --at heel,arch2,toe3_tip,lateral_extreme,medial_extreme
+    .venv/bin/python tools/scan_defects.py holes ../shared/footbench/standard --cases 20 \\
+        --count 20,60 --radius 0.006 --draws 2
     .venv/bin/python tools/scan_defects.py noise ../shared/footbench/standard --cases 10 \\
         --sigmas 0.001,0.002,0.003
     .venv/bin/python tools/scan_defects.py touching ../shared/footbench/standard --cases 10 \\
@@ -28,7 +30,8 @@ point cloud has no winding): inside out, and half the faces flipped at random. `
 the vertices facing down past a limit left out (a foot standing on an opaque floor), as a
 mesh and as bare points. A hole is
 cut around a true landmark; the table then also says how often that landmark was flagged
-as not seen (`Result.landmark_in_scan`). `--set OPTION=VALUE`
+as not seen (`Result.landmark_in_scan`). `holes` cuts `--count` holes of `--radius` around
+random points of each *mesh* case, `--draws` sets of them per case. `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
 """
 from __future__ import annotations
@@ -91,6 +94,12 @@ def settings(a, other):
         for sd in _floats(a.sigmas):
             out.append((f"noise {1000 * sd:.1f} mm more",
                         lambda m, g, lm, sd=sd: (scan_defects.add_noise(m.vertices, sd), m.faces), None))
+    elif a.defect == "holes":
+        for n in _floats(a.count):
+            for d in range(a.draws):
+                out.append((f"{int(n)} holes r={1000 * a.radius:.0f} mm, set {d}",
+                            lambda m, g, lm, n=int(n), d=d: scan_defects.random_holes(
+                                m.vertices, m.faces, n, a.radius, seed=d), None))
     else:
         for name in a.at.split(","):
             out.append((f"hole r={100 * a.radius:.0f} cm at {name}",
@@ -106,7 +115,7 @@ def _floats(text):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
-                                           "winding", "sole"])
+                                           "winding", "sole", "holes"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -115,7 +124,9 @@ def main(argv=None):
     ap.add_argument("--calf", type=float, default=1.0,
                     help="leg radius 30 cm up, in ankle radii (1: a straight tube)")
     ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
-    ap.add_argument("--radius", type=float, default=0.03, help="hole radius (m)")
+    ap.add_argument("--radius", type=float, help="hole radius (m; hole 0.03, holes 0.006)")
+    ap.add_argument("--count", default="20,60", help="holes: holes per case")
+    ap.add_argument("--draws", type=int, default=2, help="holes: sets of holes per case")
     ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
     ap.add_argument("--facing-down", default="-0.3,0",
                     help="sole: vertices whose upright normal's z is below this are not seen")
@@ -123,6 +134,7 @@ def main(argv=None):
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
+    a.radius = a.radius or (0.006 if a.defect == "holes" else 0.03)
     a.heights = a.heights or ("0.12,0.1,0.08" if a.defect == "cut" else "0.15,0.25,0.4")
     overrides = parse_overrides(a.set)
     V, lm = suite.source_template(a.suite, "5k")
@@ -131,7 +143,7 @@ def main(argv=None):
     errors = {label: [] for label, _, _ in rows}
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
-    if a.defect in ("winding", "sole"):
+    if a.defect in ("winding", "sole", "holes"):
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:

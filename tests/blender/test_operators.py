@@ -162,7 +162,7 @@ def test_bad_context_raises_clear_error(case, message):
     X = small_tetra_cloud()
     tmpl = make_object("tmpl", X)
     annotate(tmpl, {"heel": X[0], "toe": X[1]})
-    scan = make_object("scan", small_tetra_cloud(seed=1))
+    make_object("scan", small_tetra_cloud(seed=1))
     kw = dict(template="tmpl", target="scan")
     if case == "no_target":
         kw = {}
@@ -516,7 +516,6 @@ def test_add_landmark_at_the_cursor_annotates_the_surface(addon):
     """Annotating by hand: the 3D cursor near the mesh, a name, Add at Cursor: a landmark
     Empty on the surface point nearest the cursor (in world space, the object moved and
     scaled), parented and tagged like imported ones; the mesh itself untouched."""
-    import sys
     cube = _cube("annotated", (1.0, 2.0, 3.0), (0.1, 0.2, 0.05))     # top face at z = 3.05
     before = mesh_bytes(cube)
     bpy.context.view_layer.objects.active = cube

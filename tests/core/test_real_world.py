@@ -390,7 +390,6 @@ def test_a_cap_the_pose_is_tilted_against_is_found(template_5k, standard_dir):
     from are pitched, so the points at the top facing up are only the lid's edge and seed
     no cap; the lid (the one large set of points sharing one normal, and flat) is found
     anyway and left out, and the fit is right (28 mm mirrored when it stayed in)."""
-    from footlandmarks.core import ankle_cut
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, "case_020")
     X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08)
