@@ -517,7 +517,8 @@ def _match_cut(s: _ScanPose, poses: dict, Vn, Ln, names, nx, opts: Options, meth
     template's foot frame. s: the rigid stage's pose; poses: each side's (pose, score) there.
 
     Returns (the pose to go on from, [] or the poses a poor fit chooses among by bending:
-    the first and each cut round's on both sides)."""
+    each cut round's on both sides, and the first one where the cut was seen only from the
+    low part's pose)."""
     rounds, low_tried, before, seen = 0, False, None, []
     first = s.mirrored
     while rounds < CUT_ROUNDS:
@@ -570,6 +571,11 @@ def _match_cut(s: _ScanPose, poses: dict, Vn, Ln, names, nx, opts: Options, meth
         # the cut and the cut rounds' ones are each fitted, and the fit bending the
         # template least is kept (as for soles: a wrong pose takes far more bending)
         return s, [before] + seen
+    if s.cut is not None and len(seen) > 1 and poses[s.mirrored][1] > MISPOSED:
+        # the cut rounds settled on a pose that fits poorly below the cut as well: the side
+        # vote below a low cut can go wrong, so each round's pose on both sides is fitted and
+        # the least bent kept here too (8 cm open, case_009 seed 2: mirrored 33.6 -> 3.4 mm)
+        return s, seen
     return s, []
 
 

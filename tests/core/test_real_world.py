@@ -330,21 +330,37 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
 
 
 def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_dir):
-    """case_009 cut 8 cm above its sole (below the ankle bones), left open, seed 2: every pose
-    tried fits poorly, and the one kept (the least bent) comes out mirrored and 28 mm off
-    while bending too little for the bending warning; the rigid pose's poor distance says so.
-    The same case uncut fits without that warning."""
+    """case_009 cut and capped 8 cm above its sole (below the ankle bones), seed 1: every
+    pose tried fits poorly (no pose shows its cap as a lid), and the one kept (the least bent
+    of seven) comes out mirrored and 22 mm off while bending too little for the bending
+    warning; the rigid pose's poor distance says so. The same case uncut fits without that warning."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_009")
+    X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=1)
+    # if this fit ever comes out right, pick another of the 8 cm failures (docs/method-notes.md)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] > 15.0
+    assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, seed=1)
+    assert not any("fits the scan poorly" in w for w in whole.warnings)
+    assert landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
+
+
+def test_a_cut_scan_whose_settled_pose_fits_poorly_tries_both_sides(template_5k, standard_dir):
+    """case_009 cut 8 cm above its sole and left open, seed 2: the cut rounds settle on a
+    mirrored pose that fits poorly below the cut (33.6 mm off); each round's pose on both
+    sides is then fitted and the least bent kept, as when the cut was seen only from the
+    low part's pose: the same side, a right fit. It still says the pose may be wrong, and
+    that the side was uncertain (the side vote had chosen the other one)."""
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, "case_009")
     X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.08, cap=False)
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, seed=2)
-    # if this fit ever comes out right, pick another of the 8 cm failures (docs/method-notes.md)
-    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] > 15.0
+    assert r.side == "same"
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
     assert any("fits the scan poorly in every pose" in w for w in r.warnings)
+    assert any("left/right is uncertain" in w for w in r.warnings)   # the other side's pose won
     assert not any("flat cap" in w for w in r.warnings)    # open: its rim's strip is no lid
-    whole = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, seed=2)
-    assert not any("fits the scan poorly" in w for w in whole.warnings)
-    assert landmark_error(whole.landmarks, truth["landmarks"], 1000.0)[0] < 6.0
 
 
 def test_a_cut_scan_that_fits_poorly_in_every_pose_keeps_the_pose_bent_least(template_5k,
