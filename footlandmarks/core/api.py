@@ -28,8 +28,8 @@ from .correspondences import Matching, TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
 from .errors import FootLandmarksError, InputError, SeveralPartsError
 from .geometry import (MIRROR, Similarity, even_subsample, faces_within, normalizing_similarity,
-                       open_edge_vertices, point_cloud_normals, spatial_order, subsample,
-                       vertex_normals)
+                       open_edge_extents, open_edge_vertices, point_cloud_normals, spatial_order,
+                       subsample, vertex_normals)
 from .graph import build_graph, deform
 from .leg import above_with_leg
 from .measurements import FRAME_NEEDS, foot_frame, foot_measurements
@@ -649,6 +649,8 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
                        # (template lengths, ~1 cm) is the cut's rim, not a part the scanner missed
 MAX_EDGE_SHARE = 0.5   # more of the scan on an edge is a triangle soup: no edge is known
+RIM_EXTENT = 0.5       # an open edge this wide (template lengths, ~13 cm) is a sole's rim, not a
+                       # hole's (a 3 cm-radius hole: 0.23)
 MIN_SEEN = 0.2         # the template beyond an open edge is left out of the fit only while this
                        # much of it stays (sole-less scans keep 60-75 %)
 
@@ -670,6 +672,10 @@ def _skip_open_edge(s: _ScanPose, Vw, Xw, target: TargetSurface, fitted):
         target.edge = target.edge if target.edge.any() else None
     if target.edge is None:
         return fitted
+    if s.FX is not None:
+        # only a long edge pulls (a sole's rim: a hole's rim pulling as hard cost 0.1-0.3 mm)
+        target.rim = target.edge & (open_edge_extents(Xw, s.FX) > RIM_EXTENT)
+        target.rim = target.rim if target.rim.any() else None
     # the template beyond the scan's open edge (closest scan point on it) is left out of the
     # affine and the graph's data terms from the start: the scanner never saw it
     seen = ~target.edge[target.tree.query(Vw)[1]]

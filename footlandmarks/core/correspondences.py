@@ -27,6 +27,8 @@ from .geometry import point_cloud_normals, spatial_order, subsample, vertex_norm
 
 
 SPACING_SAMPLE = 20000      # scan points whose nearest-neighbour gap gives the spacing
+RIM_PULL = 3.0              # weight of a long open edge's reverse pairs, in reverse weights
+                            # (sole-less meshes: 1 gave 3.71, 3 3.62, 10 3.99 mm on ten)
 
 
 @dataclass
@@ -45,6 +47,8 @@ class TargetSurface:
     edge: np.ndarray | None = None   # per point: on the scan mesh's open edge, where forward
                                      # pairs are dropped (None: not known, as for a point cloud,
                                      # or not skipped: Options.skip_open_edge)
+    rim: np.ndarray | None = None    # per point: on a long open edge (a sole's rim), whose reverse
+                                     # pairs keep their weight however far (RIM_PULL)
 
     def __post_init__(self):
         if self.pull is None:
@@ -181,6 +185,11 @@ def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu):
     wr = np.full(len(i), float(m.reverse))
     if nu is not None:
         wr *= np.exp(-(d * d) / (2.0 * nu * nu))
+        if target.rim is not None:
+            # a sole's rim is certain surface, and the one thing that holds the template's
+            # lowest seen part down: the heel's wall above it lets the fit slide up for free,
+            # and those pairs, ~15 mm long then, fell far outside the kernel
+            wr[target.rim[target.pull]] = RIM_PULL * float(m.reverse)
     xr = target.pull_points
     if Nd is not None and m.tangential < 1.0:
         xr = _to_plane(Vd[i], xr, Nd[i], m.tangential)

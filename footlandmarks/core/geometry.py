@@ -173,6 +173,36 @@ def open_edge_vertices(n: int, F: np.ndarray) -> np.ndarray:
     return out
 
 
+def open_edge_extents(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Per vertex: the size of the open edge it lies on (the diagonal of the bounding box of a
+    connected run of edges that only one triangle uses; 0 off the edge). A hole's rim is as
+    wide as the hole, the rim of a sole the scanner never saw is as long as the foot. (Not the
+    run's length: a rim along a mesh's edges zigzags, longer the finer the mesh.)"""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    n = len(V)
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    u, count = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1], return_counts=True)
+    once = u[count == 1]
+    out = np.zeros(n)
+    if not len(once):
+        return out
+    a, b = once // n, once % n
+    _, comp = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)),
+                                   directed=False)
+    on = np.zeros(n, bool)
+    on[a] = on[b] = True
+    idx = np.flatnonzero(on)
+    c = comp[idx]
+    k = c.max() + 1
+    lo = np.full((k, 3), np.inf)
+    hi = np.full((k, 3), -np.inf)
+    np.minimum.at(lo, c, V[idx])
+    np.maximum.at(hi, c, V[idx])
+    out[idx] = np.linalg.norm(hi - lo, axis=1)[c]
+    return out
+
+
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals of a triangle mesh (unit length; zero where undefined)."""
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])

@@ -10,7 +10,7 @@ import pytest
 from footlandmarks.core import Options, predict_landmarks
 from footlandmarks.core.api import scan_edge
 from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
-from footlandmarks.core.geometry import open_edge_vertices
+from footlandmarks.core.geometry import faces_within, open_edge_extents, open_edge_vertices
 from footlandmarks.core.landmarks import landmark_error
 from footlandmarks.scan_defects import cut_ankle, without_sole
 from tests.conftest import load_case
@@ -48,6 +48,36 @@ def test_pairs_onto_the_scans_open_edge_are_dropped():
     target.edge = None                                           # not known, or not skipped
     _, rho, _, _ = correspondences(V, N, target, Matching(robust=True))
     assert (rho > 0).all()
+
+
+def test_an_open_edge_is_as_wide_as_the_hole_or_the_patch_it_bounds():
+    X, F = grid_patch(21)                                        # 1 x 1, vertices 0.05 apart
+    keep = np.linalg.norm(X[:, :2] - 0.5, axis=1) > 0.12         # a hole in the middle
+    X, F = X[np.flatnonzero(keep)], faces_within(F, keep)
+    size = open_edge_extents(X, F)
+    outer = (X[:, :2].min(1) == 0.0) | (X[:, :2].max(1) == 1.0)
+    assert np.allclose(size[outer], np.sqrt(2.0))                # the patch's rim: its diagonal
+    hole = (size > 0) & ~outer
+    assert hole.any() and (size[hole] < 0.5).all() and (size[hole] > 0.24).all()
+    assert (size[~open_edge_vertices(len(X), F)] == 0).all()
+
+
+def test_only_a_long_rims_reverse_pairs_keep_their_weight_however_far():
+    """A sole's rim (target.rim) is certain surface: a template that slid up a wall away from
+    it must still be pulled back, so its reverse pairs escape the robust kernel; the other
+    scan points' pairs that far are not trusted."""
+    X, F = grid_patch()
+    target = TargetSurface.build(X, F)
+    V = X[::2] + [0.0, 0.0, 0.3]                                 # the template 0.3 off
+    N = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    m = Matching(robust=True, reverse=1.0)
+    _, rho_plain, _, _ = correspondences(V, N, target, m)
+    target.rim = open_edge_vertices(len(X), F)
+    _, rho_rim, _, _ = correspondences(V, N, target, m)
+    assert rho_rim.sum() > rho_plain.sum() + 1.0
+    target.rim = None
+    _, rho_again, _, _ = correspondences(V, N, target, m)
+    assert np.allclose(rho_again, rho_plain)
 
 
 @pytest.fixture(scope="module")
