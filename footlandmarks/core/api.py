@@ -649,8 +649,8 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
                        # (template lengths, ~1 cm) is the cut's rim, not a part the scanner missed
 MAX_EDGE_SHARE = 0.5   # more of the scan on an edge is a triangle soup: no edge is known
-RIM_EXTENT = 0.5       # an open edge this wide (template lengths, ~13 cm) is a sole's rim, not a
-                       # hole's (a 3 cm-radius hole: 0.23)
+RIM_EXTENT = 0.5       # an open edge this wide (template lengths, ~13 cm) is a sole's rim (1.1-1.2),
+                       # not a hole's (3 cm radius at the heel: 0.31; 6 mm: 0.12-0.16)
 MIN_SEEN = 0.2         # the template beyond an open edge is left out of the fit only while this
                        # much of it stays (sole-less scans keep 60-75 %)
 

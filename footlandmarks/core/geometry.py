@@ -160,16 +160,20 @@ def faces_within(F: np.ndarray | None, keep: np.ndarray) -> np.ndarray | None:
     return new[F[ok]] if ok.any() else None
 
 
-def open_edge_vertices(n: int, F: np.ndarray) -> np.ndarray:
-    """Per vertex: does it lie on an edge that only one triangle uses (the mesh's open edge:
-    an ankle opening, a hole, a sole the scanner never saw)."""
+def open_edges(n: int, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b): the edges that only one triangle uses (the mesh's open edge: an ankle opening,
+    a hole, a sole the scanner never saw), as vertex pairs a < b; n: the vertex count."""
     e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    key = e[:, 0].astype(np.int64) * n + e[:, 1]
-    u, count = np.unique(key, return_counts=True)
+    u, count = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1], return_counts=True)
     once = u[count == 1]
+    return once // n, once % n
+
+
+def open_edge_vertices(n: int, F: np.ndarray) -> np.ndarray:
+    """Per vertex: does it lie on the mesh's open edge (open_edges)."""
+    a, b = open_edges(n, F)
     out = np.zeros(n, bool)
-    out[once // n] = True
-    out[once % n] = True
+    out[a] = out[b] = True
     return out
 
 
@@ -181,13 +185,10 @@ def open_edge_extents(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     n = len(V)
-    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    u, count = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1], return_counts=True)
-    once = u[count == 1]
+    a, b = open_edges(n, F)
     out = np.zeros(n)
-    if not len(once):
+    if not len(a):
         return out
-    a, b = once // n, once % n
     _, comp = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)),
                                    directed=False)
     on = np.zeros(n, bool)
