@@ -105,6 +105,80 @@ def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: f
     return CPDResult(T, sigma2, it, history[-1] if history else np.inf, history)
 
 
+def cpd_rigid_many(X: np.ndarray, Y: np.ndarray, inits: list[Similarity], w: float = 0.1,
+                   max_iter: int = 100, tol: float = 1e-6, scale: bool = True,
+                   sigma2=None, scale_bounds: tuple | None = None) -> list[CPDResult]:
+    """``cpd_rigid`` from several starts at once: one (S, M, N) E-step per iteration.
+
+    Each start runs exactly the iteration ``cpd_rigid`` runs (the same E- and M-steps, its
+    own sigma2 and stopping test) and stops when it has converged; only the ones still
+    running are stepped. Why: the multi-start driver runs ~20 such small CPDs a scan side
+    (150 x 150 points), where numpy's per-call overhead outweighed the arithmetic.
+    sigma2: None (each start's paper initialisation) or one start variance per start.
+    """
+    X = np.asarray(X, float)
+    Y = np.asarray(Y, float)
+    N, D = X.shape
+    M = len(Y)
+    S = len(inits)
+    s = np.array([T.s for T in inits], float)
+    R = np.stack([T.R for T in inits]).astype(float)
+    t = np.stack([T.t for T in inits]).astype(float)
+    TY = s[:, None, None] * (Y @ R.transpose(0, 2, 1)) + t[:, None, :]
+    if sigma2 is None:
+        s2 = np.array([float(sqdist(TY[i], X).sum() / (D * M * N)) for i in range(S)])
+    else:
+        s2 = np.array(sigma2, float).reshape(S)
+    s2 = np.maximum(s2, 1e-12)
+    X32 = X.astype(np.float32)
+    history = [[] for _ in range(S)]
+    obj_prev = np.full(S, np.inf)
+    its = np.zeros(S, int)
+    live = np.arange(S)
+    for it in range(1, max_iter + 1):
+        if not len(live):
+            break
+        its[live] = it
+        P, obj = posterior(TY[live], X32, s2[live], w)            # E-step, a x M x N
+        for i, o in zip(live, obj):
+            history[i].append(float(o))
+        Pt1, P1 = P.sum(axis=1, dtype=np.float64), P.sum(axis=2, dtype=np.float64)
+        Np = P1.sum(axis=1)
+        L = live
+        ok = Np >= 1e-12
+        if not ok.all():                    # no mass left: stop there, as cpd_rigid does
+            P, Pt1, P1, Np, obj, L = P[ok], Pt1[ok], P1[ok], Np[ok], obj[ok], live[ok]
+        mu_x = Pt1 @ X / Np[:, None]
+        mu_y = P1 @ Y / Np[:, None]
+        Xh, Yh = X[None] - mu_x[:, None, :], Y[None] - mu_y[:, None, :]
+        A = Xh.transpose(0, 2, 1) @ (P.transpose(0, 2, 1) @ Yh.astype(np.float32)).astype(np.float64)
+        U, Sg, Vt = np.linalg.svd(A)
+        C = np.ones((len(L), D))
+        d = np.sign(np.linalg.det(U @ Vt))
+        C[:, -1] = np.where(d == 0, 1.0, d)
+        Rn = (U * C[:, None, :]) @ Vt
+        trAR = np.sum(Sg * C, axis=1)
+        yPy = np.sum(P1 * np.sum(Yh * Yh, axis=2), axis=1)
+        sn = np.ones(len(L))
+        if scale:
+            # all posterior mass on (nearly) one template point (a one-sided scan's slab of
+            # coincident points) leaves the scale undetermined: keep the current one
+            safe = yPy > 1e-12 * Np
+            sn = np.where(safe, trAR / np.where(safe, yPy, 1.0), s[L])
+        if scale_bounds is not None:
+            sn = np.clip(sn, *scale_bounds)
+        tn = mu_x - sn[:, None] * np.einsum("sab,sb->sa", Rn, mu_y)
+        xPx = np.sum(Pt1 * np.sum(Xh * Xh, axis=2), axis=1)
+        s2[L] = np.maximum((xPx - 2.0 * sn * trAR + sn * sn * yPy) / (Np * D), 1e-10)
+        s[L], R[L], t[L] = sn, Rn, tn
+        TY[L] = sn[:, None, None] * (Y @ Rn.transpose(0, 2, 1)) + tn[:, None, :]
+        done = np.abs(obj_prev[L] - obj) < tol * np.maximum(1.0, np.abs(obj))
+        obj_prev[L] = obj
+        live = L[~done]
+    return [CPDResult(Similarity(float(s[i]), R[i].copy(), t[i].copy()), float(s2[i]), int(its[i]),
+                      history[i][-1] if history[i] else np.inf, history[i]) for i in range(S)]
+
+
 def start_rotations(n_roll: int = 4) -> list[np.ndarray]:
     """Rotations between two PCA frames: long axis kept or flipped, n_roll turns about it.
 
@@ -184,19 +258,18 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
     Xc = X[subsample(len(X), n_coarse, rng)]
     Yc = Y[even_subsample(Y, n_coarse, rng)]
     starts = pca_starts(Y, X, n_roll=n_roll) + list(extra_starts or [])
-    coarse = []
-    for S in starts:
-        r = cpd_rigid(Xc, Yc, init=clip_scale(S, scale_bounds), w=w, max_iter=coarse_iter, tol=1e-5, scale=scale,
-                      scale_bounds=scale_bounds)
-        coarse.append((_selection_score(select, r, Yc, Xc), r))
+    runs = cpd_rigid_many(Xc, Yc, [clip_scale(S, scale_bounds) for S in starts], w=w,
+                          max_iter=coarse_iter, tol=1e-5, scale=scale, scale_bounds=scale_bounds)
+    coarse = [(_selection_score(select, r, Yc, Xc), r) for r in runs]
     coarse.sort(key=lambda p: p[0])
     Xf = X[subsample(len(X), n_fine, rng)]
     Yf = Y[even_subsample(Y, n_fine, rng)]
+    top = [r for _, r in coarse[:keep]]
+    fine = cpd_rigid_many(Xf, Yf, [r.transform for r in top], w=w, max_iter=fine_iter, tol=1e-6,
+                          scale_bounds=scale_bounds, scale=scale,
+                          sigma2=[max(r.sigma2, 1e-6) for r in top])
     best = None
-    for _, r in coarse[:keep]:
-        rf = cpd_rigid(Xf, Yf, init=r.transform, w=w, max_iter=fine_iter, tol=1e-6,
-                       scale_bounds=scale_bounds,
-                       scale=scale, sigma2=max(r.sigma2, 1e-6))
+    for rf in fine:
         sc = _selection_score(select, rf, Yf, Xf)
         if best is None or sc < best[0]:
             best = (sc, rf)

@@ -4,8 +4,8 @@ import pytest
 
 from footlandmarks.core.geometry import Similarity, rotation_about
 from footlandmarks.core.gmm import posterior
-from footlandmarks.core.rigid import (cpd_affine, cpd_rigid, icp_scaled, multi_start_cpd,
-                                      weighted_similarity)
+from footlandmarks.core.rigid import (cpd_affine, cpd_rigid, cpd_rigid_many, icp_scaled,
+                                      multi_start_cpd, pca_starts, weighted_similarity)
 
 
 def _random_similarity(rng, angle=0.6):
@@ -83,6 +83,40 @@ def test_multi_start_handles_any_rotation(template_2k):
         assert err < 0.006, f"start selection failed for a {angle:.1f} rad rotation"
         polished, _, _ = icp_scaled(X, V, fit.transform, max_iter=50)
         assert np.linalg.norm(polished.apply(V) - X, axis=1).mean() < 1e-6
+
+
+@pytest.mark.parametrize("bounds, given_sigma2", [(None, False), ((0.8, 1.2), False), (None, True)])
+def test_cpd_from_many_starts_at_once_is_each_start_run_alone(cloud, bounds, given_sigma2):
+    """The multi-start driver steps all its starts in one stacked E-step; each start must end
+    where cpd_rigid from it alone ends (same transform, variance, likelihood and iteration
+    count: the count shows each start stops on its own test, converged ones no longer move)."""
+    rng = np.random.default_rng(7)
+    T = _random_similarity(rng, angle=0.3)
+    X = T.apply(cloud[:200]) + rng.normal(scale=0.02, size=(200, 3))
+    Y = cloud[50:]
+    starts = pca_starts(Y, X)
+    sig = [0.05 * (i + 1) for i in range(len(starts))] if given_sigma2 else None
+    many = cpd_rigid_many(X, Y, starts, w=0.1, max_iter=40, tol=1e-5, scale_bounds=bounds, sigma2=sig)
+    alone = [cpd_rigid(X, Y, init=S, w=0.1, max_iter=40, tol=1e-5, scale_bounds=bounds,
+                       sigma2=None if sig is None else sig[i]) for i, S in enumerate(starts)]
+    assert len({r.iterations for r in alone}) > 1          # starts that stop at different times
+    for a, b in zip(alone, many):
+        assert b.iterations == a.iterations
+        assert np.allclose(b.transform.matrix(), a.transform.matrix(), rtol=0, atol=1e-9)
+        assert b.sigma2 == pytest.approx(a.sigma2, rel=1e-9)
+        assert b.objective == pytest.approx(a.objective, rel=1e-9, abs=1e-9)
+
+
+def test_stacked_posterior_is_the_posterior_of_each_set():
+    rng = np.random.default_rng(3)
+    X32 = rng.normal(size=(120, 3)).astype(np.float32)
+    TY = rng.normal(size=(4, 90, 3))
+    s2 = np.array([1.0, 0.1, 1e-3, 1e-5])
+    P, nll = posterior(TY, X32, s2, 0.1)
+    for i in range(4):
+        Pi, nlli = posterior(TY[i], X32, s2[i], 0.1)
+        assert np.array_equal(P[i], Pi)
+        assert nll[i] == pytest.approx(nlli, rel=1e-14)
 
 
 def test_posterior_has_no_denormals_and_keeps_its_sums():
