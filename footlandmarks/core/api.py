@@ -56,6 +56,10 @@ AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
 POLISH_SCAN_POINTS = 8000             # scan points pairing scan -> template in the ICP polishes and
                                       # side scores: a uniform subset of a denser scan (a 30k-point
                                       # scan then costs about what a 5k one does)
+SIDE_DECIDED = 2.0                    # side votes: a gap of the first two beyond this decides alone
+                                      # (74 standard and hard whole feet: the third vote 0.6-1.45,
+                                      # never against the first two; they summed 0.66-3.8, past 2.0
+                                      # on 49): the third, an affine ICP per side, is then skipped
 SIDE_TRUST = 0.85                     # a point-cloud normal takes the template's side only where
                                       # the two lines agree this well (TargetSurface.orient_like)
 
@@ -420,7 +424,8 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
     on footbench: the CPD log-likelihood (0.3 per point), the trimmed symmetric
     surface distance after the ICP polish (0.006) and the same after an affine
     polish (0.005). Each alone got one or two of 120 full-foot cases wrong;
-    together, none.
+    together, none. The third (an affine ICP per side) is only run when the first two
+    leave the gap within SIDE_DECIDED: no third vote seen came near that size.
     """
     sides = _sides(opts)
     fits = {}
@@ -430,7 +435,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
             T, score = _icp_baseline(Xn, Vs, rng)
-            fits[mirrored] = (np.array([score / 0.006, 0.0, 0.0]), T, None, score)
+            fits[mirrored] = ([score / 0.006], T, None, score, None)
             continue
         rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
                               scale_bounds=opts.scale_bounds)
@@ -444,17 +449,20 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
         score = (symmetric_fit_score(Y, Xn, tree_x=tree_x, X_rev=Xr)
                  if len(sides) == 2 or poses is not None else None)
         if len(sides) == 2:
-            A = icp_affine_symmetric(Xn, Y, Affine(np.eye(3), np.zeros(3)), max_iter=6, tree_x=tree_x,
-                                     X_rev=Xr)
-            votes += [score / 0.006,
-                      symmetric_fit_score(A.apply(Y), Xn, tree_x=tree_x, X_rev=Xr) / 0.005]
-        fits[mirrored] = (np.array(votes), T, rig.cpd.sigma2, score)
+            votes.append(score / 0.006)
+        fits[mirrored] = [votes, T, rig.cpd.sigma2, score, Y]
     if len(fits) == 2:
-        gap = float(np.sum(fits[True][0] - fits[False][0]))     # > 0: the mirror fits worse
+        gap = sum(fits[True][0]) - sum(fits[False][0])          # > 0: the mirror fits worse
+        if abs(gap) <= SIDE_DECIDED and method != "icp":
+            for f in fits.values():
+                A = icp_affine_symmetric(Xn, f[4], Affine(np.eye(3), np.zeros(3)), max_iter=6,
+                                         tree_x=tree_x, X_rev=Xr)
+                f[0].append(symmetric_fit_score(A.apply(f[4]), Xn, tree_x=tree_x, X_rev=Xr) / 0.005)
+            gap = sum(fits[True][0]) - sum(fits[False][0])
         mirrored, margin = gap < 0, abs(gap)
     else:
         mirrored, margin = sides[0], float("nan")
-    _, T, sigma2, _ = fits[mirrored]
+    _, T, sigma2, _, _ = fits[mirrored]
     if poses is not None:
         # poses: filled with {mirrored?: (T, its trimmed symmetric distance to the scan)}
         poses.update({m: (f[1], f[3]) for m, f in fits.items()})
