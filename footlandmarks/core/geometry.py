@@ -105,6 +105,32 @@ def spatial_order(X: np.ndarray, bits: int = 10) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
+BITMAP_CELLS = 1 << 22      # even_subsample counts occupied cells with a bitmap (one byte a cell)
+                            # up to this many, with a sort of the cell keys beyond
+
+
+def _cell_keys(offsets: np.ndarray, h: float):
+    """(one integer key per point for its cell of side h, the number of cells of the grid);
+    offsets: the points less the grid's corner."""
+    cell = np.floor(offsets / h).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    return (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2], int(np.prod(dims))
+
+
+def occupied_cells(offsets: np.ndarray, h: float) -> int:
+    """How many cells of side h hold a point (offsets: the points less the grid's corner).
+
+    A bitmap while the grid is small (a foot's grids at the cell sizes even_subsample tries
+    are mostly 1e3-1e6 cells: 10x faster than sorting the keys), a sort beyond."""
+    keys, total = _cell_keys(offsets, h)
+    if total <= BITMAP_CELLS:
+        seen = np.zeros(total, bool)
+        seen[keys] = True
+        return int(np.count_nonzero(seen))
+    keys.sort()
+    return int(np.count_nonzero(np.diff(keys))) + 1
+
+
 def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """About k indices spread evenly over X: one random point per cell of a voxel grid.
 
@@ -118,20 +144,14 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
     extent = float(np.max(hi_c - lo_c))
     lo, hi = extent / 1000.0, extent
     order = rng.permutation(n)
-    Xp = X[order]
+    Xs = X[order] - lo_c                    # the offsets every cell index is taken from
 
-    def cell_keys(h):
-        cell = np.floor((Xp - lo_c) / h).astype(np.int64)
-        dims = cell.max(axis=0) + 1
-        return (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-
-    # the bisection only counts occupied cells (a plain sort); which point represents each
-    # cell (a stable argsort, twice the cost) is found once, for the cell size kept
+    # the bisection only counts occupied cells; which point represents each cell (a stable argsort, twice the cost of a count) is
+    # found once, for the cell size kept
     best, best_count = None, 0
     for _ in range(20):
         h = np.sqrt(lo * hi)
-        keys = np.sort(cell_keys(h))
-        count = int(np.count_nonzero(np.diff(keys))) + 1
+        count = occupied_cells(Xs, h)
         if count > k:
             lo = h
         else:
@@ -139,7 +159,7 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
             best_count = count
         if best is not None and abs(best_count - k) <= 0.05 * k:
             break
-    _, first = np.unique(cell_keys(h if best is None else best), return_index=True)
+    _, first = np.unique(_cell_keys(Xs, h if best is None else best)[0], return_index=True)
     return np.sort(order[first])
 
 

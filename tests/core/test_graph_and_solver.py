@@ -248,3 +248,33 @@ def test_a_fit_resumed_between_stages_equals_one_fit_of_all_stages(template_2k):
     np.testing.assert_array_equal(Ra, kept[0])
     np.testing.assert_array_equal(Ta, kept[1])
     assert tra.energy == kept[2] and tra.bending == kept[3] and len(tra.energy) == 1
+
+
+@pytest.mark.parametrize("k", [150, 600, 1500])
+def test_even_subsample_counts_cells_the_same_with_a_bitmap_or_a_sort(template_2k, monkeypatch, k):
+    """The bisection counts occupied cells with a bitmap on small grids and a sort on fine
+    ones; both must give the same subset (the subset decides every later random draw), and
+    the subset must be spread: about k points, at most one per cell."""
+    from footlandmarks.core import geometry
+    V, _, _ = template_2k
+    rng = np.random.default_rng(3)
+    X = np.vstack([V, V[:500] + rng.normal(scale=1e-3, size=(500, 3))])   # duplicates in cells
+    fast = geometry.even_subsample(X, k, np.random.default_rng(k))
+    monkeypatch.setattr(geometry, "BITMAP_CELLS", 0)
+    slow = geometry.even_subsample(X, k, np.random.default_rng(k))
+    assert np.array_equal(fast, slow)
+    assert abs(len(fast) - k) <= 0.05 * k + 1 and len(np.unique(fast)) == len(fast)
+
+
+def test_occupied_cells_are_the_distinct_cells_either_way(monkeypatch):
+    from footlandmarks.core import geometry
+    rng = np.random.default_rng(8)
+    offsets = np.abs(rng.normal(size=(3000, 3))) * [3.0, 1.0, 0.2]
+    offsets[:40] = offsets[40:80]                              # shared cells
+    for h in (0.003, 0.05, 0.4, 5.0):
+        keys = np.floor(offsets / h).astype(np.int64)
+        truth = len(np.unique(keys, axis=0))
+        monkeypatch.setattr(geometry, "BITMAP_CELLS", 1 << 22)
+        assert geometry.occupied_cells(offsets, h) == truth
+        monkeypatch.setattr(geometry, "BITMAP_CELLS", 0)
+        assert geometry.occupied_cells(offsets, h) == truth
