@@ -109,20 +109,23 @@ BITMAP_CELLS = 1 << 22      # even_subsample counts occupied cells with a bitmap
                             # up to this many, with a sort of the cell keys beyond
 
 
-def _cell_keys(offsets: np.ndarray, h: float):
+def _cell_keys(offsets: np.ndarray, h: float, top: np.ndarray | None = None):
     """(one integer key per point for its cell of side h, the number of cells of the grid);
-    offsets: the points less the grid's corner."""
+    offsets: the points less the grid's corner; top: offsets.max(axis=0) if at hand (the
+    grid's size is floor(top / h) + 1: rounded division and floor are monotone, so this is
+    the largest cell index, without a column-wise max over every point)."""
     cell = np.floor(offsets / h).astype(np.int64)
-    dims = cell.max(axis=0) + 1
+    top = offsets.max(axis=0) if top is None else top
+    dims = np.floor(top / h).astype(np.int64) + 1
     return (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2], int(np.prod(dims))
 
 
-def occupied_cells(offsets: np.ndarray, h: float) -> int:
+def occupied_cells(offsets: np.ndarray, h: float, top: np.ndarray | None = None) -> int:
     """How many cells of side h hold a point (offsets: the points less the grid's corner).
 
     A bitmap while the grid is small (a foot's grids at the cell sizes even_subsample tries
     are mostly 1e3-1e6 cells: 10x faster than sorting the keys), a sort beyond."""
-    keys, total = _cell_keys(offsets, h)
+    keys, total = _cell_keys(offsets, h, top)
     if total <= BITMAP_CELLS:
         seen = np.zeros(total, bool)
         seen[keys] = True
@@ -145,13 +148,14 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
     lo, hi = extent / 1000.0, extent
     order = rng.permutation(n)
     Xs = X[order] - lo_c                    # the offsets every cell index is taken from
+    top = Xs.max(axis=0)
 
     # the bisection only counts occupied cells; which point represents each cell (a stable argsort, twice the cost of a count) is
     # found once, for the cell size kept
     best, best_count = None, 0
     for _ in range(20):
         h = np.sqrt(lo * hi)
-        count = occupied_cells(Xs, h)
+        count = occupied_cells(Xs, h, top)
         if count > k:
             lo = h
         else:
@@ -159,7 +163,7 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
             best_count = count
         if best is not None and abs(best_count - k) <= 0.05 * k:
             break
-    _, first = np.unique(_cell_keys(Xs, h if best is None else best)[0], return_index=True)
+    _, first = np.unique(_cell_keys(Xs, h if best is None else best, top)[0], return_index=True)
     return np.sort(order[first])
 
 
