@@ -150,8 +150,8 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
     Xs = X[order] - lo_c                    # the offsets every cell index is taken from
     top = Xs.max(axis=0)
 
-    # the bisection only counts occupied cells; which point represents each cell (a stable argsort, twice the cost of a count) is
-    # found once, for the cell size kept
+    # the bisection only counts occupied cells; which point represents each cell (a stable
+    # argsort, twice the cost of a count) is found once, for the cell size kept
     best, best_count = None, 0
     for _ in range(20):
         h = np.sqrt(lo * hi)
