@@ -22,13 +22,16 @@ next to the clean cases, with the median seconds per case:
     .venv/bin/python tools/scan_defects.py winding ../shared/footbench/standard --cases 8
     .venv/bin/python tools/scan_defects.py sole ../shared/footbench/standard --cases 10 \\
         --facing-down=-0.3,0
+    .venv/bin/python tools/scan_defects.py cut-sole ../shared/footbench/standard --cases 10 \\
+        --heights 0.1 --facing-down=-0.3
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
 foot, the one the template's side keeps. `winding` runs on the first N *mesh* cases (a
 point cloud has no winding): inside out, and half the faces flipped at random. `sole` too:
 the vertices facing down past a limit left out (a foot standing on an opaque floor), as a
-mesh and as bare points. A hole is
+mesh and as bare points; `cut-sole` cuts at each height (open and capped) and then takes the
+sole away (the first `--facing-down` limit), on mesh cases. A hole is
 cut around a true landmark; the table then also says how often that landmark was flagged
 as not seen (`Result.landmark_in_scan`). `holes` cuts `--count` holes of `--radius` around
 random points of each *mesh* case, `--draws` sets of them per case. `--set OPTION=VALUE`
@@ -75,6 +78,15 @@ def settings(a, other):
                 out.append((f"cut {100 * h:.0f} cm up, {'capped' if cap else 'open'}",
                             lambda m, g, lm, h=h, cap=cap: scan_defects.cut_ankle(m.vertices, m.faces, g, lm,
                                                                                   h, cap), None))
+    elif a.defect == "cut-sole":
+        # the usual phone scan: cut at the ankle and nothing facing down seen
+        down = _floats(a.facing_down)[0]
+        for h in _floats(a.heights):
+            for cap in (False, True):
+                out.append((f"cut {100 * h:.0f} cm, {'capped' if cap else 'open'}, no sole",
+                            lambda m, g, lm, h=h, cap=cap: scan_defects.without_sole(
+                                *scan_defects.cut_ankle(m.vertices, m.faces, g, lm, h, cap), g, lm, down),
+                            None))
     elif a.defect == "winding":
         out.append(("inside out", lambda m, g, lm: (m.vertices, scan_defects.wind_faces(m.faces)), None))
         out.append(("half the faces flipped",
@@ -115,7 +127,7 @@ def _floats(text):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
-                                           "winding", "sole", "holes"])
+                                           "winding", "sole", "holes", "cut-sole"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -135,7 +147,7 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
     a.radius = a.radius or (0.006 if a.defect == "holes" else 0.03)
-    a.heights = a.heights or ("0.12,0.1,0.08" if a.defect == "cut" else "0.15,0.25,0.4")
+    a.heights = a.heights or {"cut": "0.12,0.1,0.08", "cut-sole": "0.1"}.get(a.defect, "0.15,0.25,0.4")
     overrides = parse_overrides(a.set)
     V, lm = suite.source_template(a.suite, "5k")
     other = {}
@@ -143,7 +155,7 @@ def main(argv=None):
     errors = {label: [] for label, _, _ in rows}
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
-    if a.defect in ("winding", "sole", "holes"):
+    if a.defect in ("winding", "sole", "holes", "cut-sole"):
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:
