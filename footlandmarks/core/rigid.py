@@ -53,67 +53,24 @@ def cpd_rigid(X: np.ndarray, Y: np.ndarray, init: Similarity | None = None, w: f
 
     w: weight of the uniform outlier component (0 <= w < 1).
     sigma2: start variance; by default the paper's initialisation (mean squared
-    distance over all pairs).
+    distance over all pairs). One start of ``cpd_rigid_many``, which holds the iteration.
     """
-    X = np.asarray(X, float)
-    Y = np.asarray(Y, float)
-    N, D = X.shape
-    M = len(Y)
-    T = init or Similarity.identity()
-    TY = T.apply(Y)
-    if sigma2 is None:
-        sigma2 = float(sqdist(TY, X).sum() / (D * M * N))
-    sigma2 = max(sigma2, 1e-12)
-    X32 = X.astype(np.float32)
-    history = []
-    obj_prev = np.inf
-    it = 0
-    for it in range(1, max_iter + 1):
-        P, obj = posterior(TY, X32, sigma2, w)                # E-step, M x N
-        history.append(obj)
-        # M-step
-        Pt1, P1 = P.sum(axis=0, dtype=np.float64), P.sum(axis=1, dtype=np.float64)
-        Np = float(P1.sum())
-        if Np < 1e-12:
-            break
-        mu_x = Pt1 @ X / Np
-        mu_y = P1 @ Y / Np
-        Xh, Yh = X - mu_x, Y - mu_y
-        A = Xh.T @ (P.T @ Yh.astype(np.float32)).astype(np.float64)
-        U, S, Vt = np.linalg.svd(A)
-        C = np.ones(D)
-        C[-1] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-        R = (U * C) @ Vt
-        trAR = float(np.sum(S * C))
-        yPy = float(np.sum(P1 * np.sum(Yh * Yh, axis=1)))
-        s = 1.0
-        if scale:
-            # all posterior mass on (nearly) one template point, e.g. a one-sided scan's slab
-            # of coincident points, leaves the scale undetermined: keep the current one
-            s = trAR / yPy if yPy > 1e-12 * Np else T.s
-        if scale_bounds is not None:
-            # a partial scan lets CPD shrink the whole template into the part it sees
-            s = float(np.clip(s, *scale_bounds))
-        t = mu_x - s * (R @ mu_y)
-        xPx = float(np.sum(Pt1 * np.sum(Xh * Xh, axis=1)))
-        sigma2 = max((xPx - 2.0 * s * trAR + s * s * yPy) / (Np * D), 1e-10)
-        T = Similarity(s, R, t)
-        TY = T.apply(Y)
-        if abs(obj_prev - obj) < tol * max(1.0, abs(obj)):
-            break
-        obj_prev = obj
-    return CPDResult(T, sigma2, it, history[-1] if history else np.inf, history)
+    return cpd_rigid_many(X, Y, [init or Similarity.identity()], w=w, max_iter=max_iter, tol=tol,
+                          scale=scale, sigma2=None if sigma2 is None else [sigma2],
+                          scale_bounds=scale_bounds)[0]
 
 
 def cpd_rigid_many(X: np.ndarray, Y: np.ndarray, inits: list[Similarity], w: float = 0.1,
                    max_iter: int = 100, tol: float = 1e-6, scale: bool = True,
                    sigma2=None, scale_bounds: tuple | None = None) -> list[CPDResult]:
-    """``cpd_rigid`` from several starts at once: one (S, M, N) E-step per iteration.
+    """Rigid CPD with scale (``cpd_rigid``) from several starts at once: one (S, M, N) E-step
+    per iteration (Myronenko and Song 2010, Fig. 2: EM with an outlier weight, the weighted
+    Procrustes M-step with scale and the det correction).
 
-    Each start runs exactly the iteration ``cpd_rigid`` runs (the same E- and M-steps, its
-    own sigma2 and stopping test) and stops when it has converged; only the ones still
-    running are stepped. Why: the multi-start driver runs ~20 such small CPDs a scan side
-    (150 x 150 points), where numpy's per-call overhead outweighed the arithmetic.
+    Each start has its own sigma2 and stopping test and stops when it has converged; only
+    the ones still running are stepped, so each ends where it would alone. Why: the
+    multi-start driver runs ~20 such small CPDs a scan side (150 x 150 points), where
+    numpy's per-call overhead outweighed the arithmetic.
     sigma2: None (each start's paper initialisation) or one start variance per start.
     """
     X = np.asarray(X, float)
@@ -146,7 +103,7 @@ def cpd_rigid_many(X: np.ndarray, Y: np.ndarray, inits: list[Similarity], w: flo
         Np = P1.sum(axis=1)
         L = live
         ok = Np >= 1e-12
-        if not ok.all():                    # no mass left: stop there, as cpd_rigid does
+        if not ok.all():                    # no posterior mass left: that start stops there
             P, Pt1, P1, Np, obj, L = P[ok], Pt1[ok], P1[ok], Np[ok], obj[ok], live[ok]
         mu_x = Pt1 @ X / Np[:, None]
         mu_y = P1 @ Y / Np[:, None]
@@ -166,6 +123,7 @@ def cpd_rigid_many(X: np.ndarray, Y: np.ndarray, inits: list[Similarity], w: flo
             safe = yPy > 1e-12 * Np
             sn = np.where(safe, trAR / np.where(safe, yPy, 1.0), s[L])
         if scale_bounds is not None:
+            # a partial scan lets CPD shrink the whole template into the part it sees
             sn = np.clip(sn, *scale_bounds)
         tn = mu_x - sn[:, None] * np.einsum("sab,sb->sa", Rn, mu_y)
         xPx = np.sum(Pt1 * np.sum(Xh * Xh, axis=2), axis=1)

@@ -88,8 +88,9 @@ def test_multi_start_handles_any_rotation(template_2k):
 @pytest.mark.parametrize("bounds, given_sigma2", [(None, False), ((0.8, 1.2), False), (None, True)])
 def test_cpd_from_many_starts_at_once_is_each_start_run_alone(cloud, bounds, given_sigma2):
     """The multi-start driver steps all its starts in one stacked E-step; each start must end
-    where cpd_rigid from it alone ends (same transform, variance, likelihood and iteration
-    count: the count shows each start stops on its own test, converged ones no longer move)."""
+    where cpd_rigid from it alone (a stack of one) ends: same transform, variance, likelihood
+    and iteration count (the count shows each start stops on its own test, converged ones no
+    longer move; the recovery tests above check the iteration itself)."""
     rng = np.random.default_rng(7)
     T = _random_similarity(rng, angle=0.3)
     X = T.apply(cloud[:200]) + rng.normal(scale=0.02, size=(200, 3))
