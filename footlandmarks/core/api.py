@@ -435,7 +435,7 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
             T, score = _icp_baseline(Xn, Vs, rng)
-            fits[mirrored] = ([score / 0.006], T, None, score, None)
+            fits[mirrored] = _SideFit([score / 0.006], T, None, score)
             continue
         rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
                               scale_bounds=opts.scale_bounds)
@@ -450,23 +450,36 @@ def _rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=Non
                  if len(sides) == 2 or poses is not None else None)
         if len(sides) == 2:
             votes.append(score / 0.006)
-        fits[mirrored] = [votes, T, rig.cpd.sigma2, score, Y]
+        fits[mirrored] = _SideFit(votes, T, rig.cpd.sigma2, score, Y)
     if len(fits) == 2:
-        gap = sum(fits[True][0]) - sum(fits[False][0])          # > 0: the mirror fits worse
+        gap = sum(fits[True].votes) - sum(fits[False].votes)    # > 0: the mirror fits worse
         if abs(gap) <= SIDE_DECIDED and method != "icp":
             for f in fits.values():
-                A = icp_affine_symmetric(Xn, f[4], Affine(np.eye(3), np.zeros(3)), max_iter=6,
+                A = icp_affine_symmetric(Xn, f.polished, Affine(np.eye(3), np.zeros(3)), max_iter=6,
                                          tree_x=tree_x, X_rev=Xr)
-                f[0].append(symmetric_fit_score(A.apply(f[4]), Xn, tree_x=tree_x, X_rev=Xr) / 0.005)
-            gap = sum(fits[True][0]) - sum(fits[False][0])
+                f.votes.append(symmetric_fit_score(A.apply(f.polished), Xn, tree_x=tree_x, X_rev=Xr)
+                               / 0.005)
+            gap = sum(fits[True].votes) - sum(fits[False].votes)
         mirrored, margin = gap < 0, abs(gap)
     else:
         mirrored, margin = sides[0], float("nan")
-    _, T, sigma2, _, _ = fits[mirrored]
     if poses is not None:
         # poses: filled with {mirrored?: (T, its trimmed symmetric distance to the scan)}
-        poses.update({m: (f[1], f[3]) for m, f in fits.items()})
-    return T, mirrored, margin, sigma2
+        poses.update({m: (f.T, f.score) for m, f in fits.items()})
+    return fits[mirrored].T, mirrored, margin, fits[mirrored].sigma2
+
+
+@dataclass
+class _SideFit:
+    """One side's rigid fit in _rigid_stage: its side votes so far, the transform, CPD's
+    sigma^2 (None for the icp baseline), its trimmed symmetric distance to the scan (None
+    when unused) and the polished template subset the third vote starts from."""
+
+    votes: list
+    T: Similarity
+    sigma2: float | None
+    score: float | None
+    polished: np.ndarray | None = None
 
 
 def _streams(seed):
