@@ -11,7 +11,7 @@ from .correspondences import TargetSurface
 from .geometry import closest_points_on_mesh
 from .partial import ONE_SIDED_SCALE
 
-SIDE_MARGIN = 1.0                    # side score (see api._rigid_stage) below which the side is uncertain
+SIDE_MARGIN = 1.0                    # side score (see rigid_stage.rigid_stage) below which the side is uncertain
 STRETCH_LIMITS = (0.5, 1.6)           # the fit's overall stretch of the template (singular values of
                                       # its best affine map): both suites and the real scans 0.70-1.29;
                                       # two touching feet under one template 1.9-3.0

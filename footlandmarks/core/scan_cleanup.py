@@ -14,7 +14,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import SeveralPartsError
-from .geometry import beyond_footprint, floor_plane, separate_parts, subsample, vertex_normals
+from .geometry import (beyond_footprint, faces_within, floor_plane, separate_parts, subsample,
+                       vertex_normals)
 from .measurements import FRAME_NEEDS, foot_frame
 from .partial import flatness, looks_flat, principal_extents
 
@@ -126,3 +127,29 @@ def worth_cropping(above) -> bool:
     """A crop is taken when it holds CROP_MIN_FRACTION of the scan and leaves a foot (a third)."""
     return (above is not None and above.mean() >= CROP_MIN_FRACTION
             and (~above).sum() >= max(100, len(above) // 3))
+
+
+def left_out(keep, X, FX, X_all, FX_all, idx_all, normals):
+    """The scan without the points keep (a mask over X) leaves out: (X, FX, X_all, FX_all,
+    idx_all, normals) again. Where X is a subset of a denser scan X_all (measured on), that
+    one loses them too, each of its points as its nearest in the subset."""
+    if X_all is not X:
+        whole = on_whole(keep, X, X_all)
+        X_all, FX_all, idx_all = X_all[whole], faces_within(FX_all, whole), idx_all[whole]
+        X, FX = X[keep], None
+    else:
+        X, FX = X[keep], faces_within(FX, keep)
+        X_all, FX_all, idx_all = X, FX, idx_all[keep]
+    return X, FX, X_all, FX_all, idx_all, None if normals is None else normals[keep]
+
+
+def on_whole(keep, X, X_all):
+    """A mask over the subset X of the scan X_all, spread to X_all: each point as its nearest
+    in the subset."""
+    return keep[cKDTree(X).query(X_all)[1]]
+
+
+def mask_of(n, idx):
+    out = np.zeros(n, bool)
+    out[idx] = True
+    return out

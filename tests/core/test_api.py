@@ -136,12 +136,12 @@ def test_dense_scans_pair_a_uniform_subset_in_the_polishes():
     """Scan -> template pairs in the ICP polishes use at most POLISH_SCAN_POINTS scan points;
     an ordinary scan keeps all of them and leaves the random stream untouched (so its
     results do not depend on the cap)."""
-    from footlandmarks.core import api
-    n = api.POLISH_SCAN_POINTS
+    from footlandmarks.core import rigid_stage
+    n = rigid_stage.POLISH_SCAN_POINTS
     rng = np.random.default_rng(1)
-    assert api._polish_index(n, rng) is None
+    assert rigid_stage.polish_index(n, rng) is None
     assert rng.random() == np.random.default_rng(1).random()
-    idx = api._polish_index(2 * n, np.random.default_rng(2))
+    idx = rigid_stage.polish_index(2 * n, np.random.default_rng(2))
     assert len(idx) == n and len(np.unique(idx)) == n and idx.min() >= 0 and idx.max() < 2 * n
     assert 0.4 < np.mean(idx >= n) < 0.6                          # uniform: both halves alike
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from footlandmarks.core import Options, predict_landmarks
-from footlandmarks.core.api import scan_edge
+from footlandmarks.core.open_edge import scan_edge
 from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
 from footlandmarks.core.geometry import faces_within, open_edge_extents, open_edge_vertices
 from footlandmarks.core.landmarks import landmark_error

@@ -207,14 +207,14 @@ def test_dropping_poses_after_the_first_stiff_stage_keeps_the_sole_s_answer(temp
     stiff stage. On case_010's sole the first stage's least bent pose is not the winner (the
     second's is, at 1.4 times the first's least): ranked without dropping any, the answer is
     the same; dropping all but the least bent and the other side's best, it is not."""
-    from footlandmarks.core import api
+    from footlandmarks.core import pose_pick
     V, F, lm = template_5k
     X, _ = sole_only(standard_dir, "case_010", lm)
     pruned = predict_landmarks(V, lm, X, template_faces=F)
-    monkeypatch.setattr(api, "PRUNE_BENDING", float("inf"))
+    monkeypatch.setattr(pose_pick, "PRUNE_BENDING", float("inf"))
     full = predict_landmarks(V, lm, X, template_faces=F)
     np.testing.assert_array_equal(pruned.landmark_array, full.landmark_array)
-    monkeypatch.setattr(api, "PRUNE_BENDING", 1.0)
+    monkeypatch.setattr(pose_pick, "PRUNE_BENDING", 1.0)
     greedy = predict_landmarks(V, lm, X, template_faces=F)
     assert np.abs(greedy.landmark_array - full.landmark_array).max() > 1e-3
 

@@ -1,0 +1,108 @@
+"""The deformation graph's stage: build the graph on the aligned template, pick the points
+its data terms see, fit it stiff to soft (core.registration) and move template and landmarks.
+
+A fit can be run in parts (``fit_problem``'s first / last / start): the sole's pose pick
+fits each pose's stiff stages, drops the poses that bend most and goes on with the best.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .correspondences import Matching, TargetSurface
+from .geometry import even_subsample, point_cloud_normals, spatial_order, vertex_normals
+from .graph import build_graph, deform
+from .options import Options
+from .registration import Stage, fit_graph
+
+SIDE_TRUST = 0.85                     # a point-cloud normal takes the template's side only where
+                                      # the two lines agree this well (TargetSurface.orient_like)
+
+
+@dataclass
+class GraphProblem:
+    """A graph fit set up on the aligned template: the graph, the template vertices in the
+    data terms (Z-ordered), their normals, and the coarse subset (indices into fit_idx) the
+    stiff stages fit; fitting its stages in two calls gives what one call gives."""
+
+    graph: object
+    fit_idx: np.ndarray
+    N: np.ndarray
+    coarse: np.ndarray | None
+
+
+def graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
+                  fitted=None) -> GraphProblem:
+    """Build the deformation graph on the (aligned) template Y and pick the points it is fitted
+    with; orients a point-cloud target's normals. fitted: which template vertices the data
+    terms see (None: all); the graph covers and moves every one."""
+    t = time.perf_counter()
+    report(0.15, "deformation graph")
+    # nodes come from at most 10k evenly spread vertices: the same cover, less work at 44k
+    pool = even_subsample(Y, 10000, rng) if len(Y) > 12000 else np.arange(len(Y))
+    graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
+                        rng, weighting=opts.weighting)
+    graph.node_vertex = pool[graph.node_vertex]
+    fit_idx = np.arange(len(Y)) if fitted is None else np.flatnonzero(fitted)
+    if opts.max_fit_points is not None and len(fit_idx) > opts.max_fit_points:
+        fit_idx = fit_idx[even_subsample(Y[fit_idx], opts.max_fit_points, rng)]
+    if Fw is not None:
+        N = vertex_normals(Y, Fw)
+        if opts.robust:
+            # a one-sided scan needs every side (sole against top); a whole one only the sure ones
+            target.orient_like(Y, N, trust=0.0 if one_sided else SIDE_TRUST)
+    else:
+        N = point_cloud_normals(Y)
+        target.oriented = False          # unsigned template normals: the facing test ignores sign
+    timings["graph"] = time.perf_counter() - t
+    coarse = None
+    if opts.coarse_stages and len(fit_idx) > opts.coarse_points:
+        coarse = even_subsample(Y[fit_idx], opts.coarse_points, rng)
+    # the same fit points, put in Z-order: their k-d queries (every ICP iteration) run faster
+    order = spatial_order(Y[fit_idx])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    fit_idx = fit_idx[order]
+    if coarse is not None:
+        coarse = np.sort(rank[coarse])
+    return GraphProblem(graph, fit_idx, N[fit_idx], coarse)
+
+
+def fit_problem(p: GraphProblem, Y, target, opts: Options, report, first=0, last=None, start=None):
+    """Fit stages first..last (exclusive; None = to the end) of the schedule; start: the
+    (R, T, trace) the stages before first left. Returns (R, T, trace)."""
+    stages = schedule(opts, p.coarse)[first:last]
+    if not stages and start is not None:
+        return start
+    R, T, tr, _ = fit_graph(p.graph, Y[p.fit_idx], p.N, target, stages, tol=opts.tol,
+                            progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"), start=start)
+    return R, T, tr
+
+
+def moved(p: GraphProblem, Y, LY, R, T):
+    """The template and its landmarks moved by the fitted graph, and the moved fitted points."""
+    Yd = deform(Y, p.graph.blend(Y), p.graph.nodes, R, T)
+    return Yd, deform(LY, p.graph.blend(LY), p.graph.nodes, R, T), Yd[p.fit_idx]
+
+
+def graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
+                fitted=None):
+    """Build the deformation graph on the (aligned) template and fit it; returns the moved
+    template, moved landmarks, the fitted points and the fit trace."""
+    p = graph_problem(Y, Fw, target, opts, rng, report, timings, one_sided, fitted)
+    R, T, tr = fit_problem(p, Y, target, opts, report)
+    return (*moved(p, Y, LY, R, T), tr)
+
+
+def schedule(opts: Options, coarse=None) -> list[Stage]:
+    """The stiffness schedule as stages; the first coarse_stages run on the coarse points."""
+    m = Matching(tangential=opts.tangential, reverse=opts.reverse, robust=opts.robust)
+    hybrid = opts.solver == "hybrid"
+    out = []
+    for i, f in enumerate(opts.stiffness_schedule):
+        on_coarse = i < opts.coarse_stages
+        out.append(Stage(opts.alpha * f, opts.coarse_iterations if on_coarse else opts.iterations, m,
+                         translation_solves=hybrid, points=coarse if on_coarse else None))
+    return out
