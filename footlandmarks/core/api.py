@@ -11,6 +11,10 @@ everything after runs -> (ours) affine CPD + ICP -> deformation graph fitted by
 non-rigid ICP, stiff to soft -> landmarks moved by the graph, mapped back to
 the scan's frame. ``method="icp"`` / ``"cpd"`` run the paper's baselines
 through the same inputs and the same result type.
+
+Here: the order of the stages and what a scan's defects change in it (a leg cropped and
+the fit restarted, an ankle cut's rounds, a sole's poses); the stages themselves live in
+rigid_stage, graph_stage, pose_pick (soles), open_edge and scan_cleanup.
 """
 from __future__ import annotations
 
