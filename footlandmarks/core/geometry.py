@@ -148,7 +148,7 @@ def even_subsample(X: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
     lo, hi = extent / 1000.0, extent
     order = rng.permutation(n)
     Xs = X[order] - lo_c                    # the offsets every cell index is taken from
-    top = Xs.max(axis=0)
+    top = hi_c - lo_c                       # = Xs.max(axis=0) exactly: x - lo_c is monotone in x
 
     # the bisection only counts occupied cells; which point represents each cell (a stable
     # argsort, twice the cost of a count) is found once, for the cell size kept
