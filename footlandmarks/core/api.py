@@ -42,7 +42,7 @@ from .rigid import Affine, cpd_affine, icp_affine_symmetric
 from .rigid_stage import polish_index, rigid_stage, working_frame
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
                            left_out, mask_of, on_whole, refuse_several_feet, thinned, two_parts,
-                           worth_cropping)
+                           welded, worth_cropping)
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 from .winding import outward_inputs
 
@@ -149,6 +149,16 @@ def predict_feet(template_vertices, template_landmarks, target_points, *, templa
 def _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
                   target_faces, method, progress, both) -> list:
     """predict_landmarks (both=False: one Result in the list) or predict_feet."""
+    X = validate.points(target_points, "target")
+    merged = welded(X, validate.faces(target_faces, len(X), "target"))
+    if merged is not None:
+        # exact duplicate points merged first (split mesh vertices, points written twice); each
+        # result's scan_kept then maps back to every one of the caller's points
+        feet = _predict_feet(opts, template_vertices, template_landmarks, merged[0], template_faces,
+                             merged[1], method, progress, both)
+        for f in feet:
+            f.scan_kept = None if f.scan_kept is None else f.scan_kept[merged[2]]
+        return feet
     split = method == "graph" and opts.split_two_feet
     try:
         r = _predict(template_vertices, template_landmarks, target_points, template_faces,
@@ -406,12 +416,15 @@ def _streams(seed):
 
 def working_scan(target_points, target_faces=None, options: Options | None = None):
     """(points, faces, normals): the scan as predict_landmarks registers it with these options,
-    i.e. the same uniform subset when it has more than max_scan_points points (then faces is
-    None and normals are the whole mesh's at the kept vertices, or None for a point cloud);
-    otherwise the scan itself. For callers that measure against the scan afterwards."""
+    i.e. exact duplicate points merged (scan_cleanup.welded), then the same uniform subset when
+    it has more than max_scan_points points (then faces is None and normals are the whole
+    mesh's at the kept vertices, or None for a point cloud); otherwise the scan itself. For callers that measure against the scan afterwards."""
     opts = options or Options()
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
+    merged = welded(X, FX)
+    if merged is not None:
+        X, FX = merged[:2]
     return thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import point_cloud_normals, spatial_order, subsample, vertex_normals
+from .geometry import median_spacing, point_cloud_normals, spatial_order, subsample, vertex_normals
 
 
 SPACING_SAMPLE = 20000      # scan points whose nearest-neighbour gap gives the spacing
@@ -39,7 +39,7 @@ class TargetSurface:
     normals: np.ndarray
     oriented: bool          # mesh normals are oriented; point-cloud normals only up to sign
     tree: cKDTree
-    spacing: float          # median distance to the nearest other point
+    spacing: float          # median distance to the nearest other (distinct) point
     pull: np.ndarray | None = None   # indices of the scan points that pull the template
                                      # (reverse pairs); None = all
     sided: np.ndarray | None = None  # per point: its normal's side is known (None: all or none,
@@ -73,12 +73,12 @@ class TargetSurface:
             normals, oriented = vertex_normals(points, faces), True
         else:
             normals, oriented = point_cloud_normals(points, tree=tree), False
-        # the median gap to the nearest other point; a stride subset of a dense scan tells it
-        d, _ = tree.query(points[::max(1, len(points) // SPACING_SAMPLE)], k=2)
+        # the median gap to the nearest distinct point; a stride subset of a dense scan tells it
+        spacing = median_spacing(tree, points[::max(1, len(points) // SPACING_SAMPLE)])
         pull = None
         if max_pull is not None and len(points) > max_pull:
             pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))
-        return TargetSurface(points, normals, oriented, tree, float(np.median(d[:, 1])), pull)
+        return TargetSurface(points, normals, oriented, tree, spacing, pull)
 
     def orient_like(self, P: np.ndarray, N: np.ndarray, trust: float = 0.0) -> None:
         """Give point-cloud normals a side: that of the nearest of the aligned template's normals.

@@ -253,15 +253,40 @@ def sample_mesh_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Gen
     return P, _unit(np.einsum("nk,nkj->nj", w, N[F[f]]))
 
 
+DUPLICATE_REACH = 16    # neighbours looked through for a point's nearest distinct one
+
+
+def nearest_gaps(d: np.ndarray) -> np.ndarray:
+    """Per row of a k-nearest query of a set's own points (distances sorted, the point itself
+    first): the distance to the nearest point at a positive distance, inf where the row holds
+    none. Exact duplicates (a scan whose points were written twice, split mesh vertices)
+    would otherwise make a scan's spacing 0, and every test scaled by it fail."""
+    return np.where(d[:, 1:] > 0, d[:, 1:], np.inf).min(axis=1)
+
+
+def median_spacing(tree: cKDTree, Q: np.ndarray) -> float:
+    """The median distance from the points Q (of the tree's own set) to their nearest distinct
+    neighbours: the scan's point spacing, exact duplicates not counted. 0.0 if Q's points
+    have no distinct neighbour within DUPLICATE_REACH (all one point)."""
+    d = tree.query(Q, k=2)[0][:, 1]
+    dup = np.flatnonzero(d == 0)
+    if len(dup):        # only then the wider query: scans without duplicates pay nothing
+        d[dup] = nearest_gaps(tree.query(Q[dup], k=min(DUPLICATE_REACH, tree.n))[0])
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if len(d) else 0.0
+
+
 def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
     """Part label per point: points joined through chains of nearest neighbours (k each) less
-    than gap point spacings apart (the median nearest-neighbour distance) share a part. Labels
+    than gap point spacings apart (the median distance to the nearest distinct point) share a part. Labels
     are ordered by part size, 0 the largest."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     k = min(k + 1, len(X))
     d, nb = cKDTree(X).query(X, k=k)
-    ok = d[:, 1:] < gap * float(np.median(d[:, 1]))
+    gaps = nearest_gaps(d)
+    gaps = gaps[np.isfinite(gaps)]
+    ok = d[:, 1:] < gap * (float(np.median(gaps)) if len(gaps) else 0.0)
     rows = np.repeat(np.arange(len(X)), k - 1)[ok.ravel()]
     G = coo_matrix((np.ones(len(rows)), (rows, nb[:, 1:].ravel()[ok.ravel()])), shape=(len(X), len(X)))
     _, labels = connected_components(G, directed=False)

@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .correspondences import TargetSurface
-from .geometry import open_edge_extents, open_edge_vertices
+from .geometry import median_spacing, open_edge_extents, open_edge_vertices
 
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
                        # (template lengths, ~1 cm) is the cut's rim, not a part the scanner missed
@@ -60,7 +60,7 @@ def scan_edge(X, FX, X_all, FX_all):
         if not len(E):
             return None
         tree = cKDTree(X)
-        spacing = float(np.median(tree.query(X[::max(1, len(X) // 5000)], k=2)[0][:, 1]))
+        spacing = median_spacing(tree, X[::max(1, len(X) // 5000)])
         edge = np.zeros(len(X), bool)
         edge[np.unique(np.concatenate(tree.query_ball_point(E, spacing)).astype(np.int64))] = True
     else:

@@ -105,14 +105,33 @@ class Options:
         raise InputError(f"unknown preset {name!r}; use 'ours' or 'paper'")
 
     def replace(self, **changes) -> "Options":
+        """A copy with these settings changed; an unknown name raises InputError naming the
+        closest option (``predict_landmarks(..., n_node=300)`` reaches here)."""
+        unknown = [k for k in changes if k not in OPTION_NAMES]
+        if unknown:
+            import difflib
+            from .errors import InputError
+            hints = []
+            for k in unknown:
+                near = difflib.get_close_matches(k, OPTION_NAMES, n=1)
+                hints.append(f"{k!r}" + (f" (did you mean {near[0]!r}?)" if near else ""))
+            raise InputError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(hints)}; "
+                             f"options are: {', '.join(OPTION_NAMES)}")
         return replace(self, **changes)
 
     def as_dict(self) -> dict:
         return asdict(self)
 
     def validate(self) -> "Options":
+        """self, or InputError listing every setting that is of the wrong kind or out of range."""
         from .errors import InputError
-        problems = []
+        problems = [f"{f.name} must be {_FIELD_TYPES[f.name].replace(' | ', ' or ')}, "
+                    f"got {getattr(self, f.name)!r}"
+                    for f in fields(self) if not _of_kind(getattr(self, f.name), _FIELD_TYPES[f.name])]
+        if problems:                       # the range checks below compare: types first
+            raise InputError("invalid options: " + "; ".join(problems))
+        if self.seed < 0:
+            problems.append("seed must be a whole number >= 0")
         if self.n_nodes < 4:
             problems.append("n_nodes must be at least 4")
         if self.k < 1:
@@ -199,3 +218,19 @@ def parse_option_pairs(pairs) -> dict:
 
 
 _FIELD_TYPES = {f.name: str(f.type) for f in fields(Options)}
+
+
+def _of_kind(value, kinds: str) -> bool:
+    """Whether value fits a field annotated kinds ("int", "float | None", ...): numpy numbers
+    count, an int is a float, a bool field takes 0 and 1 too; a bool is no count (True nodes)."""
+    import numbers
+    is_bool = isinstance(value, bool) or type(value).__name__ == "bool_"     # numpy's bool too
+    for kind in (k.strip() for k in kinds.split("|")):
+        if (kind == "None" and value is None
+                or kind == "bool" and (is_bool or isinstance(value, numbers.Integral) and value in (0, 1))
+                or kind == "int" and not is_bool and isinstance(value, numbers.Integral)
+                or kind == "float" and not is_bool and isinstance(value, numbers.Real)
+                or kind == "str" and isinstance(value, str)
+                or kind == "tuple" and isinstance(value, (tuple, list))):
+            return True
+    return False

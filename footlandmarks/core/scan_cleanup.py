@@ -1,6 +1,7 @@
 """What a scan may hold besides the one foot to register, and what to do about it.
 
-More points than the registration needs (a dense scan is thinned to a uniform subset), a
+The same point twice (merged: split mesh vertices, a triangle soup, points written twice),
+more points than the registration needs (a dense scan is thinned to a uniform subset), a
 floor it caught (left out), a second foot apart from the first (separate parts: refused,
 unless predict_landmarks can register both, core.two_feet), more leg than the template has
 (found here, cropped by the api, which restarts the fit). Each threshold was
@@ -14,7 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import SeveralPartsError
-from .geometry import (beyond_footprint, faces_within, floor_plane, separate_parts, subsample,
+from .geometry import (beyond_footprint, faces_within, floor_plane, median_spacing, separate_parts, subsample,
                        vertex_normals)
 from .measurements import FRAME_NEEDS, foot_frame
 from .partial import flatness, looks_flat, principal_extents
@@ -31,6 +32,35 @@ SEPARATE_GAP = 8.0                    # scan parts farther apart than this many 
 SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
 SOLE_PART_LENGTH = 0.6                # in a sole-only scan, a part this long (of the whole scan's
                                       # length) is a sole, not a heel or ball patch
+
+
+_HASH = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
+
+
+def welded(X, FX):
+    """(points, faces, rep) with exact duplicate points merged into their first occurrence, or
+    None when the scan has none (the common case, then left exactly as it was). rep: for each
+    of the caller's points, its index among the merged points (Result.scan_kept maps back).
+
+    A mesh whose vertices are split (a triangle soup written as a mesh, an OBJ or PLY with
+    vertices per face or along seams, a Blender mesh after Edge Split) shows an open edge
+    along every split and winds each piece on its own, and a duplicate's distance 0 to its
+    twin is no spacing: merged, it is the surface it describes. The check hashes each row's
+    bits (a sort of n integers: ~25 ms at 300k points, where np.unique over rows takes 0.5 s)
+    and merges with np.unique only when two hashes meet."""
+    b = np.ascontiguousarray(X + 0.0).view(np.uint64).reshape(-1, 3)    # + 0.0: -0.0 is 0.0
+    h = np.bitwise_xor.reduce(b * _HASH, axis=1)
+    hs = np.sort(h)
+    if not np.any(hs[1:] == hs[:-1]):
+        return None
+    _, first, group = np.unique(X, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(X):               # the hashes of two different points met
+        return None
+    order = np.argsort(first, kind="stable")
+    place = np.empty(len(first), dtype=np.int64)
+    place[order] = np.arange(len(first))   # a group's place among the kept, in the caller's order
+    rep = place[np.asarray(group).ravel()]
+    return X[first[order]], None if FX is None else rep[FX], rep
 
 
 def thinned(X, FX, max_points, rng):
@@ -53,7 +83,7 @@ def floor_kept(X, V, rng):
     left of it is flat, and too sparse a rim for open_gap to judge); None when there is
     none."""
     P = X[::max(1, len(X) // 5000)]
-    spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1])) * np.sqrt(len(P) / len(X))
+    spacing = median_spacing(cKDTree(P), P) * np.sqrt(len(P) / len(X))
     thickness = FLOOR_THICKNESS * spacing
     plane = floor_plane(X, thickness, FLOOR_MARGIN * spacing, rng)
     if plane is None:

@@ -16,6 +16,8 @@ MIN_POINTS = 20
 
 def points(arr, what: str, min_points: int = MIN_POINTS) -> np.ndarray:
     """A finite (n, 3) float64 copy of arr that spans a volume, or InputError."""
+    if np.iscomplexobj(arr):           # numpy would drop the imaginary parts with a warning
+        raise InputError(f"{what}: coordinates must be real numbers, got complex ones")
     try:
         P = np.array(arr, dtype=np.float64, copy=True)
     except (TypeError, ValueError):

@@ -24,6 +24,7 @@ def call(V, lm, X, **kw):
     (np.c_[np.random.default_rng(0).random((100, 2)), np.zeros(100)], "plane"),
     (np.full((50, 2), 1.0), "(n, 3)"),
     ("not an array", "(n, 3)"),
+    (np.ones((100, 3)) * (1 + 1j), "real numbers"),
 ])
 def test_degenerate_targets(good, bad, message):
     V, F, lm = good
@@ -84,6 +85,28 @@ def test_bad_options_and_method(good):
         predict_landmarks(V, lm, V, affine_iterations=0)
     with pytest.raises(InputError, match="max_scan_points"):
         predict_landmarks(V, lm, V, max_scan_points=5)
+
+
+def test_a_misspelt_or_mistyped_option_is_named(good):
+    """A script's typo or wrong kind of value: InputError naming it (it was a TypeError from
+    the dataclass, or from a comparison deep in the pipeline), before any work is done."""
+    V, F, lm = good
+    with pytest.raises(InputError, match=r"unknown option 'n_node' \(did you mean 'n_nodes'\?\)"):
+        predict_landmarks(V, lm, V, n_node=300)
+    with pytest.raises(InputError, match="unknown option 'frobnicate'; options are: n_nodes"):
+        Options().replace(frobnicate=1)
+    for bad, message in [(dict(alpha="big"), "alpha must be float, got 'big'"),
+                         (dict(n_nodes=True), "n_nodes must be int, got True"),
+                         (dict(n_nodes=150.0), "n_nodes must be int"),
+                         (dict(side=None), "side must be str"),
+                         (dict(robust=2), "robust must be bool"),
+                         (dict(seed=-1), "seed must be a whole number >= 0"),
+                         (dict(seed=1.5), "seed must be int")]:
+        with pytest.raises(InputError, match=message):
+            predict_landmarks(V, lm, V, **bad)
+    # what scripts and Blender's properties hand in is accepted as it is
+    Options(n_nodes=np.int64(150), alpha=np.float32(2000), tol=1, robust=1, skip_open_edge=np.True_,
+            stiffness_schedule=[0.1, 1.0], max_fit_points=None).validate()
 
 
 def test_errors_are_value_errors_with_one_base_class():
