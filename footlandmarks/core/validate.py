@@ -36,8 +36,15 @@ def points(arr, what: str, min_points: int = MIN_POINTS) -> np.ndarray:
         raise InputError(f"{what} has only {len(P)} points; at least {min_points} are needed "
                          "for a registration")
     extent = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
-    if extent == 0.0 or extent < 1e-9 * max(1.0, float(np.abs(P).max())):
+    if extent == 0.0:
         raise InputError(f"{what}: all points coincide; it has no shape to register")
+    far = float(np.abs(P).max())
+    if extent < 1e-9 * max(1.0, far):
+        # float64 keeps ~16 digits: a shape this small against its distance from the origin
+        # (or against 1 unit) is mostly rounding
+        where = f" at {far:.3g} units from the origin" if far > 1.0 else ""
+        raise InputError(f"{what}: its points span only {extent:.3g} units{where}, too little to "
+                         "register; check its units, or move it near the origin")
     sv = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
     if sv[1] <= 1e-6 * sv[0]:
         raise InputError(f"{what}: all points lie on a line; a foot scan must span a volume")

@@ -20,6 +20,8 @@ def call(V, lm, X, **kw):
     (np.zeros((0, 3)), "empty"),
     (np.zeros((1, 3)), "only 1 points"),
     (np.ones((100, 3)), "coincide"),
+    (np.random.default_rng(0).random((100, 3)) * 1e-3 + 1e9, "span only 0.00.* at 1e\\+09 units from the origin"),
+    (np.random.default_rng(0).random((100, 3)) * 1e-12, "span only .*check its units"),
     (np.c_[np.linspace(0, 1, 100), np.linspace(0, 2, 100), np.linspace(0, 3, 100)], "line"),
     (np.c_[np.random.default_rng(0).random((100, 2)), np.zeros(100)], "plane"),
     (np.full((50, 2), 1.0), "(n, 3)"),
