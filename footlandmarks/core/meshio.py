@@ -41,7 +41,7 @@ def read_mesh(path: str) -> Mesh:
         raise FileFormatError(
             f"{path}: unsupported mesh format {ext or '(no extension)'}; use PLY, OBJ or STL")
     if not os.path.isfile(path):
-        raise FileFormatError(f"{path}: no such file")
+        raise FileFormatError(f"{path}: {'a folder, not a file' if os.path.isdir(path) else 'no such file'}")
     try:
         with open(path, "rb") as f:
             data = f.read()

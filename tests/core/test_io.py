@@ -63,9 +63,12 @@ def test_bad_mesh_files(tmp_path, content, ext, message):
         read_mesh(str(p))
 
 
-def test_missing_file():
+def test_missing_file(tmp_path):
     with pytest.raises(FileFormatError, match="no such file"):
         read_mesh("/nonexistent/scan.ply")
+    (tmp_path / "scans.stl").mkdir()              # a folder that is named like a scan
+    with pytest.raises(FileFormatError, match="a folder, not a file"):
+        read_mesh(str(tmp_path / "scans.stl"))
 
 
 def test_landmark_json_and_csv_round_trip(tmp_path):
