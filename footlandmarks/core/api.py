@@ -49,6 +49,8 @@ from .winding import outward_inputs
 METHODS = ("graph", "icp", "cpd")
 CUT_ROUNDS = 3                        # rigid stages run again below a scan's ankle cut, at most
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
+
+
 @dataclass
 class Result:
     """Predicted landmarks and what the fit did, in the target's coordinates and units."""
@@ -418,7 +420,8 @@ def working_scan(target_points, target_faces=None, options: Options | None = Non
     """(points, faces, normals): the scan as predict_landmarks registers it with these options,
     i.e. exact duplicate points merged (scan_cleanup.welded), then the same uniform subset when
     it has more than max_scan_points points (then faces is None and normals are the whole
-    mesh's at the kept vertices, or None for a point cloud); otherwise the scan itself. For callers that measure against the scan afterwards."""
+    mesh's at the kept vertices, or None for a point cloud); otherwise the scan itself. For
+    callers that measure against the scan afterwards."""
     opts = options or Options()
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
@@ -606,5 +609,3 @@ def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitte
     A4 = np.eye(4)
     A4[:3, :3], A4[:3, 3] = aff.A, aff.t
     return aff.apply(Vw), aff.apply(Lw), A4
-
-

@@ -278,8 +278,8 @@ def median_spacing(tree: cKDTree, Q: np.ndarray) -> float:
 
 def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
     """Part label per point: points joined through chains of nearest neighbours (k each) less
-    than gap point spacings apart (the median distance to the nearest distinct point) share a part. Labels
-    are ordered by part size, 0 the largest."""
+    than gap point spacings apart (the median distance to the nearest distinct point) share a
+    part. Labels are ordered by part size, 0 the largest."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     k = min(k + 1, len(X))

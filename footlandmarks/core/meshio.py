@@ -41,7 +41,8 @@ def read_mesh(path: str) -> Mesh:
         raise FileFormatError(
             f"{path}: unsupported mesh format {ext or '(no extension)'}; use PLY, OBJ or STL")
     if not os.path.isfile(path):
-        raise FileFormatError(f"{path}: {'a folder, not a file' if os.path.isdir(path) else 'no such file'}")
+        what = "a folder, not a file" if os.path.isdir(path) else "no such file"
+        raise FileFormatError(f"{path}: {what}")
     try:
         with open(path, "rb") as f:
             data = f.read()

@@ -15,8 +15,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import SeveralPartsError
-from .geometry import (beyond_footprint, faces_within, floor_plane, median_spacing, separate_parts, subsample,
-                       vertex_normals)
+from .geometry import (beyond_footprint, faces_within, floor_plane, median_spacing, separate_parts,
+                       subsample, vertex_normals)
 from .measurements import FRAME_NEEDS, foot_frame
 from .partial import flatness, looks_flat, principal_extents
 
