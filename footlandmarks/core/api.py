@@ -41,8 +41,8 @@ from .pose_pick import one_sided_stage, pick_by_bending
 from .rigid import Affine, cpd_affine, icp_affine_symmetric
 from .rigid_stage import polish_index, rigid_stage, working_frame
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
-                           LOOSE_WARNING, left_out, loose_vertices, mask_of, on_subset, on_whole,
-                           refuse_several_feet, thinned, two_parts, welded, worth_cropping)
+                           left_out, mask_of, on_whole, refuse_several_feet, thinned, two_parts,
+                           welded, worth_cropping)
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 from .winding import outward_inputs
 
@@ -79,9 +79,8 @@ class Result:
     measurements: dict = field(default_factory=dict)   # name -> Measurement (core.measurements)
     in_scan_distance: float = float("nan")   # a landmark this close to the scan counts as seen
     scan_kept: np.ndarray | None = None      # which of the target points were registered against
-                                             # (False: left out as a floor, a leg, the other
-                                             # of two touching feet or a mesh vertex no face
-                                             # uses); None: all
+                                             # (False: left out as a floor, a leg or the other
+                                             # of two touching feet); None: all
     stretch: np.ndarray | None = None        # singular values of the fit's overall affine map
                                              # (diagnostics.stretch; a foot's fit: 0.7-1.3)
     feet_in_scan: int = 1                    # 2: two feet were found in the scan and these
@@ -153,24 +152,14 @@ def _predict_feet(opts, template_vertices, template_landmarks, target_points, te
                   target_faces, method, progress, both) -> list:
     """predict_landmarks (both=False: one Result in the list) or predict_feet."""
     X = validate.points(target_points, "target")
-    FX = validate.faces(target_faces, len(X), "target")
-    merged, loose = welded(X, FX), loose_vertices(len(X), FX)
-    if merged is not None or loose is not None:
-        # exact duplicates merged first (split mesh vertices, points written twice), then a
-        # mesh's vertices that no face uses left out; each result's scan_kept is mapped back
-        # to every one of the caller's points
-        if merged is not None:
-            X, FX, back = merged
-        else:
-            X, FX, back = X[~loose], faces_within(FX, ~loose), None
-        feet = _predict_feet(opts, template_vertices, template_landmarks, X, template_faces, FX,
-                             method, progress, both)
+    merged = welded(X, validate.faces(target_faces, len(X), "target"))
+    if merged is not None:
+        # exact duplicate points merged first (split mesh vertices, points written twice); each
+        # result's scan_kept then maps back to every one of the caller's points
+        feet = _predict_feet(opts, template_vertices, template_landmarks, merged[0], template_faces,
+                             merged[1], method, progress, both)
         for f in feet:
-            if back is not None:
-                f.scan_kept = None if f.scan_kept is None else f.scan_kept[back]
-            else:
-                f.scan_kept = ~loose if f.scan_kept is None else on_subset(~loose, f.scan_kept)
-                f.warnings.insert(0, f"{int(loose.sum())} of the scan's {len(loose)} {LOOSE_WARNING}")
+            f.scan_kept = None if f.scan_kept is None else f.scan_kept[merged[2]]
         return feet
     split = method == "graph" and opts.split_two_feet
     try:
@@ -429,20 +418,16 @@ def _streams(seed):
 
 def working_scan(target_points, target_faces=None, options: Options | None = None):
     """(points, faces, normals): the scan as predict_landmarks registers it with these options,
-    i.e. exact duplicate points merged (scan_cleanup.welded), a mesh's loose vertices left out
-    (scan_cleanup.loose_vertices), then the same uniform subset when it has more than
-    max_scan_points points (then faces is None and normals are the whole mesh's at the kept
-    vertices, or None for a point cloud); otherwise the scan itself. For callers that measure
-    against the scan afterwards."""
+    i.e. exact duplicate points merged (scan_cleanup.welded), then the same uniform subset when
+    it has more than max_scan_points points (then faces is None and normals are the whole
+    mesh's at the kept vertices, or None for a point cloud); otherwise the scan itself. For
+    callers that measure against the scan afterwards."""
     opts = options or Options()
     X = np.asarray(target_points, float)
     FX = None if target_faces is None or not len(target_faces) else np.asarray(target_faces)
     merged = welded(X, FX)
     if merged is not None:
         X, FX = merged[:2]
-    loose = loose_vertices(len(X), FX)
-    if loose is not None:
-        X, FX = X[~loose], faces_within(FX, ~loose)
     return thinned(X, FX, opts.max_scan_points, _streams(opts.seed)[4])
 
 

@@ -63,22 +63,6 @@ def welded(X, FX):
     return X[first[order]], None if FX is None else rep[FX], rep
 
 
-LOOSE_WARNING = "vertices that no face uses were left out"
-
-
-def loose_vertices(n, FX):
-    """Which of a mesh scan's n vertices no face uses, or None when every one is used (or the
-    scan is a point cloud, FX None). A mesh is its faces: such vertices are what a crop by
-    "Delete Faces" leaves behind, or a scanner's floating points, and as scan points they have
-    no normal (a zero one: the facing test cannot judge them). Where the faces use fewer than
-    half the vertices, the scan is taken for a cloud with some faces, and None returned."""
-    if FX is None:
-        return None
-    used = np.zeros(n, bool)
-    used[FX.ravel()] = True
-    return None if used.all() or used.mean() < 0.5 else ~used
-
-
 def thinned(X, FX, max_points, rng):
     """(points, faces, normals) the registration works on: the scan itself, or for a scan of
     more than max_points points a uniform random subset of that many. A 300k-point scan
@@ -193,13 +177,6 @@ def on_whole(keep, X, X_all):
     """A mask over the subset X of the scan X_all, spread to X_all: each point as its nearest
     in the subset."""
     return keep[cKDTree(X).query(X_all)[1]]
-
-
-def on_subset(subset, kept):
-    """A mask over the whole set from one over the subset (subset: a mask of the whole)."""
-    out = np.zeros(len(subset), bool)
-    out[np.flatnonzero(subset)[kept]] = True
-    return out
 
 
 def mask_of(n, idx):

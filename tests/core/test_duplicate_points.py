@@ -104,33 +104,3 @@ def test_scan_kept_covers_every_point_the_caller_gave(template_2k, standard_dir)
     assert np.array_equal(every, some)                  # both copies kept, or neither
     n = len(m.vertices)                                 # the floor's points come after the foot's
     assert some[:n].mean() > 0.99 and some[n:].mean() < 0.05
-
-
-def test_a_meshs_loose_vertices_are_left_out(template_5k, standard_dir):
-    """Vertices no face uses (what Blender's "Delete Faces" leaves of a crop, a scanner's
-    floating points) are no surface: left out, with a warning, scan_kept False for them. As
-    scan points they had a zero normal, and 300 strays moved case_004 by 0.6 mm."""
-    V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_004")
-    X, FX = m.vertices, m.faces
-    whole = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
-    rng = np.random.default_rng(0)
-    strays = rng.uniform(X.min(axis=0) - 0.03, X.max(axis=0) + 0.03, (300, 3))
-    # the strays among the mesh's own vertices, which keep their order
-    order = np.argsort(np.r_[np.arange(len(X)), rng.uniform(0, len(X), 300)], kind="stable")
-    place = np.argsort(order)
-    Xs = np.r_[X, strays][order]
-    r = predict_landmarks(V, lm, Xs, template_faces=F, target_faces=place[FX])
-    assert np.allclose(r.landmark_array, whole.landmark_array, atol=1e-12)
-    assert r.warnings == ["300 of the scan's 5301 vertices that no face uses were left out"]
-    assert np.array_equal(r.scan_kept, order < len(X))
-    assert working_scan(Xs, place[FX])[0].shape == X.shape
-
-
-def test_a_cloud_with_a_few_faces_keeps_its_points():
-    """Faces using fewer than half the points: a cloud with some faces, kept whole."""
-    from footlandmarks.core.scan_cleanup import loose_vertices
-    assert loose_vertices(10, None) is None
-    assert loose_vertices(10, np.array([[0, 1, 2]])) is None
-    assert loose_vertices(4, np.array([[0, 1, 2], [0, 2, 3]])) is None
-    assert list(loose_vertices(5, np.array([[0, 1, 2], [0, 2, 3]]))) == [False] * 4 + [True]
