@@ -224,7 +224,9 @@ def _of_kind(value, kinds: str) -> bool:
     """Whether value fits a field annotated kinds ("int", "float | None", ...): numpy numbers
     count, an int is a float, a bool field takes 0 and 1 too; a bool is no count (True nodes)."""
     import numbers
-    is_bool = isinstance(value, bool) or type(value).__name__ == "bool_"     # numpy's bool too
+
+    import numpy as np
+    is_bool = isinstance(value, (bool, np.bool_))     # numpy's too (numpy 2 names its type "bool")
     for kind in (k.strip() for k in kinds.split("|")):
         if (kind == "None" and value is None
                 or kind == "bool" and (is_bool or isinstance(value, numbers.Integral) and value in (0, 1))
