@@ -151,16 +151,6 @@ def predict_feet(template_vertices, template_landmarks, target_points, *, templa
 def _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
                   target_faces, method, progress, both) -> list:
     """predict_landmarks (both=False: one Result in the list) or predict_feet."""
-    X = validate.points(target_points, "target")
-    merged = welded(X, validate.faces(target_faces, len(X), "target"))
-    if merged is not None:
-        # exact duplicate points merged first (split mesh vertices, points written twice); each
-        # result's scan_kept then maps back to every one of the caller's points
-        feet = _predict_feet(opts, template_vertices, template_landmarks, merged[0], template_faces,
-                             merged[1], method, progress, both)
-        for f in feet:
-            f.scan_kept = None if f.scan_kept is None else f.scan_kept[merged[2]]
-        return feet
     split = method == "graph" and opts.split_two_feet
     try:
         r = _predict(template_vertices, template_landmarks, target_points, template_faces,
@@ -220,17 +210,33 @@ def _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
 def _predict(template_vertices, template_landmarks, target_points, template_faces, target_faces,
              options, method, progress, overrides, crop_rounds, scan_total=None) -> Result:
     """predict_landmarks; crop_rounds: how many more times a leg may be cropped off and the
-    registration restarted; scan_total: the caller's point count, for the crop warning."""
+    registration restarted; scan_total: the caller's point count, for the crop warning.
+    The scan's exact duplicate points (split mesh vertices, points written twice) are merged
+    first (scan_cleanup.welded); the result's scan_kept then maps back to every one of the
+    caller's points."""
     t_start = time.perf_counter()
+    X = validate.points(target_points, "target")
+    FX = validate.faces(target_faces, len(X), "target")
+    merged = welded(X, FX)
+    if merged is None:
+        return _register(template_vertices, template_landmarks, X, template_faces, FX, options,
+                         method, progress, overrides, crop_rounds, scan_total, t_start)
+    r = _register(template_vertices, template_landmarks, merged[0], template_faces, merged[1],
+                  options, method, progress, overrides, crop_rounds, scan_total, t_start)
+    r.scan_kept = None if r.scan_kept is None else r.scan_kept[merged[2]]
+    return r
+
+
+def _register(template_vertices, template_landmarks, X, template_faces, FX, options, method,
+              progress, overrides, crop_rounds, scan_total, t_start) -> Result:
+    """_predict on the validated scan X, FX (without duplicate points)."""
     opts = (options or Options()).replace(**overrides) if overrides else (options or Options())
     opts.validate()
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
     V = validate.points(template_vertices, "template")
-    X = validate.points(target_points, "target")
     n_in = len(X)
     F = validate.faces(template_faces, len(V), "template")
-    FX = validate.faces(target_faces, len(X), "target")
     names, L = validate.landmarks(template_landmarks)
     validate.landmarks_near(V, names, L)
     # the facing test compares normals' sides, which come from the faces' winding

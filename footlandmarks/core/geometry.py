@@ -272,8 +272,13 @@ def median_spacing(tree: cKDTree, Q: np.ndarray) -> float:
     dup = np.flatnonzero(d == 0)
     if len(dup):        # only then the wider query: scans without duplicates pay nothing
         d[dup] = nearest_gaps(tree.query(Q[dup], k=min(DUPLICATE_REACH, tree.n))[0])
-    d = d[np.isfinite(d)]
-    return float(np.median(d)) if len(d) else 0.0
+    return _finite_median(d)
+
+
+def _finite_median(gaps: np.ndarray) -> float:
+    """The median of nearest_gaps' finite entries; 0.0 when there are none."""
+    gaps = gaps[np.isfinite(gaps)]
+    return float(np.median(gaps)) if len(gaps) else 0.0
 
 
 def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
@@ -284,9 +289,7 @@ def separate_parts(X: np.ndarray, gap: float, k: int = 8) -> np.ndarray:
     from scipy.sparse.csgraph import connected_components
     k = min(k + 1, len(X))
     d, nb = cKDTree(X).query(X, k=k)
-    gaps = nearest_gaps(d)
-    gaps = gaps[np.isfinite(gaps)]
-    ok = d[:, 1:] < gap * (float(np.median(gaps)) if len(gaps) else 0.0)
+    ok = d[:, 1:] < gap * _finite_median(nearest_gaps(d))
     rows = np.repeat(np.arange(len(X)), k - 1)[ok.ravel()]
     G = coo_matrix((np.ones(len(rows)), (rows, nb[:, 1:].ravel()[ok.ravel()])), shape=(len(X), len(X)))
     _, labels = connected_components(G, directed=False)

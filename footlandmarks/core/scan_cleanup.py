@@ -59,6 +59,7 @@ def welded(X, FX):
     order = np.argsort(first, kind="stable")
     place = np.empty(len(first), dtype=np.int64)
     place[order] = np.arange(len(first))   # a group's place among the kept, in the caller's order
+    # ravel: the inverse's shape with axis=0 has varied across numpy versions
     rep = place[np.asarray(group).ravel()]
     return X[first[order]], None if FX is None else rep[FX], rep
 
