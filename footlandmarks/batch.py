@@ -99,8 +99,11 @@ def load_templates(template_paths: list, landmark_paths: list, object_name: str 
 def list_scans(scan_dir: str) -> list[str]:
     if not os.path.isdir(scan_dir):
         raise BatchError(f"scan folder not found: {scan_dir}")
+    # hidden files are left out: macOS writes a "._scan.stl" beside each file it copies to
+    # a foreign disk, which is no mesh
     scans = sorted(os.path.join(scan_dir, f) for f in os.listdir(scan_dir)
-                   if f.lower().endswith(MESH_EXTENSIONS))
+                   if f.lower().endswith(MESH_EXTENSIONS) and not f.startswith(".")
+                   and os.path.isfile(os.path.join(scan_dir, f)))
     if not scans:
         raise BatchError(f"no PLY, OBJ or STL files in {scan_dir}")
     return scans

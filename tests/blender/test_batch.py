@@ -163,3 +163,16 @@ def test_demo_runs_on_the_shared_sample_data(tmp_path):
     assert "side left" in p.stdout and "side right" in p.stdout
     mean = float(p.stdout.split("mean landmark error over 3 footbench cases:")[1].split()[0])
     assert mean < 8.0
+
+
+def test_batch_lists_the_scans_and_not_hidden_files_or_folders(tmp_path):
+    from footlandmarks.batch import BatchError, list_scans
+    for name in ("b.STL", "a.ply", "c.obj", "._a.ply", ".hidden.stl", "notes.txt"):
+        (tmp_path / name).write_bytes(b"x")
+    (tmp_path / "more.ply").mkdir()
+    assert [os.path.basename(p) for p in list_scans(str(tmp_path))] == ["a.ply", "b.STL", "c.obj"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "._scan.stl").write_bytes(b"x")
+    with pytest.raises(BatchError, match="no PLY, OBJ or STL"):
+        list_scans(str(empty))

@@ -53,6 +53,11 @@ def test_shared_data_reads(data_dir, standard_dir):
      "no 'y' property"),
     (b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\n"
      b"property float z\nend_header\n\x00\x00", ".ply", "truncated"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+     b"property list uchar float uv\nend_header\n0 0 0 2 1 1\n", ".ply", "vertex element has a list"),
+    (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\nendfacet\n", ".stl",
+     "without three vertices"),
+    (b"v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", ".obj", "vertex 2 .* fewer than 3"),
     (b"", ".stl", "neither a binary STL"),
     (b"hello", ".xyz", "unsupported"),
 ])
@@ -97,3 +102,81 @@ def test_landmark_csv_without_header_and_bad_rows(tmp_path):
 def test_landmark_error_metric():
     e, per = landmark_error({"a": [0, 0, 0], "b": [0, 0, 1]}, {"a": [0, 0, 0.001], "b": [0, 0, 1]}, 1000.0)
     assert e == pytest.approx(0.5) and per["a"] == pytest.approx(1.0)
+
+
+def _fan_reference(polys):
+    return [[p[0], p[k], p[k + 1]] for p in polys for k in range(1, len(p) - 1)]
+
+
+def _ply_mixed(path, V, polys, fmt):
+    """A PLY whose faces mix triangles, quads, pentagons and a two-corner face, with a face
+    property before the index list and a float texcoord list after it (as MeshLab writes)."""
+    head = ["ply", f"format {fmt} 1.0", f"element vertex {len(V)}", "property float x",
+            "property float y", "property float z", f"element face {len(polys)}",
+            "property uchar flags", "property list uchar int vertex_indices",
+            "property list uchar float texcoord", "end_header"]
+    o = ">" if fmt == "binary_big_endian" else "<"
+    if fmt == "ascii":
+        rows = [" ".join(f"{x:.6f}" for x in v) for v in V]
+        rows += [f"7 {len(p)} " + " ".join(map(str, p)) + " 2 0.5 0.25" for p in polys]
+        body = ("\n".join(rows) + "\n").encode()
+    else:
+        body = np.asarray(V, o + "f4").tobytes()
+        for p in polys:
+            body += (bytes([7, len(p)]) + np.asarray(p, o + "i4").tobytes() + bytes([2])
+                     + np.asarray([0.5, 0.25], o + "f4").tobytes())
+    path.write_bytes(("\n".join(head) + "\n").encode() + body)
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_ply_faces_of_mixed_sizes_and_extra_properties(tmp_path, fmt):
+    V = np.arange(24, dtype=float).reshape(8, 3)
+    mixed = [[0, 1, 2], [0, 2, 3, 4], [1, 2], [3, 4, 5, 6, 7], [7, 6, 5]]
+    _ply_mixed(tmp_path / "mixed.ply", V, mixed, fmt)
+    m = read_mesh(str(tmp_path / "mixed.ply"))
+    assert np.allclose(m.vertices, V) and m.faces.tolist() == _fan_reference(mixed)
+    quads = [[0, 1, 2, 3], [4, 5, 6, 7], [7, 6, 5, 4]]      # one size: read as one table
+    _ply_mixed(tmp_path / "quads.ply", V, quads, fmt)
+    assert read_mesh(str(tmp_path / "quads.ply")).faces.tolist() == _fan_reference(quads)
+    data = (tmp_path / "mixed.ply").read_bytes()
+    (tmp_path / "cut.ply").write_bytes(data[:-12])
+    with pytest.raises(FileFormatError, match="truncated|cannot parse"):
+        read_mesh(str(tmp_path / "cut.ply"))
+
+
+def test_obj_with_tabs_indents_continued_lines_and_crlf(tmp_path):
+    (tmp_path / "t.obj").write_bytes(
+        b"# exported\r\nv\t0 0 0\r\n  v 1 0 0\r\nv 1 1 0 0.5 0.5 0.5\r\nv 0 1 \\\r\n 0\r\n"
+        b"vt 0 0\r\nvn 0 0 1\r\ng part\r\nf\t1/1/1 2/1/1 3/1/1 4/1/1\r\n\tf -4 -2 -3\r\nl 1 2\r\n")
+    m = read_mesh(str(tmp_path / "t.obj"))
+    assert m.vertices.tolist() == [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3], [0, 2, 1]]
+
+
+def test_stl_ascii_in_capitals_and_binary_with_padding(tmp_path):
+    (tmp_path / "c.stl").write_bytes(
+        b"SOLID part\r\n FACET NORMAL 0 0 1\r\n  OUTER LOOP\r\n   VERTEX 0 0 0\r\n   VERTEX 1 0 0\r\n"
+        b"   VERTEX 0 1 0\r\n  ENDLOOP\r\n ENDFACET\r\nENDSOLID part\r\n")
+    m = read_mesh(str(tmp_path / "c.stl"))
+    assert m.vertices.shape == (3, 3) and m.faces.shape == (1, 3)
+    tris = np.array([[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]], "<f4")
+    rec = np.zeros(2, [("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec["v"] = tris
+    binary = b"solid but binary".ljust(80, b" ") + np.array([2], "<u4").tobytes() + rec.tobytes()
+    for tail in (b"", b"\x00" * 7):
+        (tmp_path / "b.stl").write_bytes(binary + tail)
+        m = read_mesh(str(tmp_path / "b.stl"))
+        assert m.vertices.shape == (4, 3) and m.faces.shape == (2, 3)
+        assert np.array_equal(m.vertices[m.faces], tris.astype(float))
+
+
+def test_stl_corners_merge_as_numpy_unique_does():
+    from footlandmarks.core.meshio import _unique_rows
+    rng = np.random.default_rng(3)
+    for dtype in (np.float32, np.float64):
+        P = (rng.integers(-3, 4, (2000, 3)) * 0.25).astype(dtype)
+        P[rng.random(2000) < 0.2] *= -1      # -0.0 beside 0.0
+        V, inv = _unique_rows(P)
+        U, uinv = np.unique(P.astype(np.float64), axis=0, return_inverse=True)
+        assert np.array_equal(V, U) and np.array_equal(inv, uinv.ravel())
+        assert np.array_equal(V[inv], P.astype(np.float64))
