@@ -9,8 +9,11 @@ merged.
 """
 from __future__ import annotations
 
+import itertools
 import os
+import re
 import struct
+import warnings
 from dataclasses import dataclass
 from typing import Optional
 
@@ -71,8 +74,54 @@ def _read_ply(data: bytes) -> Mesh:
 # --------------------------------------------------------------------------- OBJ
 
 def _read_obj(data: bytes) -> Mesh:
-    # OBJ allows any whitespace between tokens and before a keyword, and a backslash at a
-    # line's end continues it
+    if data.startswith(b"\xef\xbb\xbf"):          # a UTF-8 byte-order mark (Windows tools)
+        data = data[3:]
+    fast = _obj_arrays(data)
+    V, ids, counts, seen = fast if fast is not None else _obj_lines(data)
+    # a negative id counts back from the vertices read so far; 0 is no vertex (it stays out of
+    # range and is refused)
+    before = np.repeat(seen, counts)
+    return Mesh(V, fan_triangulate(np.where(ids > 0, ids - 1, before + ids), counts))
+
+
+_AFTER_SLASH = re.compile(rb"/\S*")      # a corner's /vt/vn part: the vertex id is before it
+
+
+def _obj_arrays(data: bytes):
+    """The usual OBJ in whole-file steps: (vertices, face corner ids as written, corners per
+    face, vertices read before each face), or None for what only _obj_lines reads (tabs,
+    indented or continued lines, 'v' lines of mixed lengths, anything that does not parse)."""
+    if b"\t" in data or b"\\\n" in data or b"\\\r\n" in data:
+        return None
+    lines = data.split(b"\n")
+    head = np.array([ln[:2] for ln in lines], dtype="S2")
+    if np.any(head.view(np.uint8).reshape(-1, 2)[:, 0] == ord(" ")):
+        return None
+    is_v, is_f = head == b"v ", head == b"f "
+    vl = list(itertools.compress(lines, is_v))
+    width = {len(ln.split()) for ln in vl} or {4}
+    if len(width) != 1 or min(width) < 4:
+        return None
+    fl = list(itertools.compress(lines, is_f))
+    counts = np.array([len(ln.split()) - 1 for ln in fl], dtype=np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")          # numpy warns, then returns what it could read
+        try:
+            V = np.fromstring(b" ".join(ln[2:] for ln in vl), sep=" ")
+            ids = np.fromstring(_AFTER_SLASH.sub(b"", b" ".join(ln[2:] for ln in fl)),
+                                dtype=np.int64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+    if len(V) != len(vl) * (min(width) - 1) or len(ids) != int(counts.sum()):
+        return None
+    V = V.reshape(len(vl), -1)[:, :3]
+    seen = np.cumsum(is_v)[is_f].astype(np.int64)
+    return V, ids, counts, seen
+
+
+def _obj_lines(data: bytes):
+    """_obj_arrays line by line, for every OBJ: any whitespace between tokens and before a
+    keyword, and a backslash at a line's end continuing it."""
     text = data.decode("utf-8", "replace").replace("\\\r\n", " ").replace("\\\n", " ")
     verts, polys, seen = [], [], []
     for line in text.splitlines():
@@ -95,10 +144,7 @@ def _read_obj(data: bytes) -> Mesh:
     V = np.array(verts, dtype=np.float64).reshape(-1, 3)
     counts = np.array([len(p) for p in polys], dtype=np.int64)
     ids = np.array([int(t.partition("/")[0]) for p in polys for t in p], dtype=np.int64)
-    # a negative id counts back from the vertices read so far; 0 is no vertex (it stays out of
-    # range and is refused)
-    before = np.repeat(np.array(seen, dtype=np.int64), counts)
-    return Mesh(V, fan_triangulate(np.where(ids > 0, ids - 1, before + ids), counts))
+    return V, ids, counts, np.array(seen, dtype=np.int64)
 
 
 # --------------------------------------------------------------------------- STL

@@ -104,7 +104,7 @@ def _read_ply_binary(body, elements, order):
                     if count else np.zeros((0, 3))
             continue
         if name == "vertex":
-            raise FileFormatError("its vertex element has a list property; write the vertices "
+            raise FileFormatError("the vertex element has a list property; write the vertices "
                                   "without it (x, y, z and scalar properties only)")
         ids, counts, pos = _binary_lists(body, pos, count, props, order, name)
         if name == "face" and ids is not None:
@@ -212,7 +212,7 @@ def _read_ply_ascii(body, elements):
                 vertices = arr[:, _xyz_columns(props)]
             continue
         if name == "vertex":
-            raise FileFormatError("its vertex element has a list property; write the vertices "
+            raise FileFormatError("the vertex element has a list property; write the vertices "
                                   "without it (x, y, z and scalar properties only)")
         ids, counts, pos = _ascii_lists(tokens, pos, count, props, name)
         if name == "face" and ids is not None:

@@ -180,3 +180,24 @@ def test_stl_corners_merge_as_numpy_unique_does():
         U, uinv = np.unique(P.astype(np.float64), axis=0, return_inverse=True)
         assert np.array_equal(V, U) and np.array_equal(inv, uinv.ravel())
         assert np.array_equal(V[inv], P.astype(np.float64))
+
+
+def test_obj_with_colours_normals_and_negative_ids_whole_file_path(tmp_path):
+    from footlandmarks.core import meshio
+    data = (b"mtllib foot.mtl\r\nv 0 0 0 0.5 0.5 0.5\r\nv 1 0 0 0.5 0.5 0.5\r\nvn 0 0 1\r\n"
+            b"v 1 1 0 1 0 0\r\nv 0 1 0 1 0 0\r\nvt 0.5 0.5\r\nf 1//1 2//1 3//1 4//1\r\n"
+            b"f -1/1/1 -2/1/1 -3/1/1\r\nv 2 2 2 0 0 0\r\nf -1 -2 -3\r\n")
+    assert meshio._obj_arrays(data) is not None           # the whole-file reader takes it
+    (tmp_path / "c.obj").write_bytes(data)
+    m = read_mesh(str(tmp_path / "c.obj"))
+    assert m.vertices.tolist() == [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 2, 2]]
+    assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3], [3, 2, 1], [4, 3, 2]]
+    mixed = data.replace(b"v 2 2 2 0 0 0", b"v 2 2 2")          # 'v' lines of two lengths
+    assert meshio._obj_arrays(mixed) is None                 # left to the line reader
+    (tmp_path / "m.obj").write_bytes(mixed)
+    assert read_mesh(str(tmp_path / "m.obj")).vertices.tolist() == m.vertices.tolist()
+    bad = data.replace(b"f -1 -2 -3", b"f -1 -2 x")           # a corner that is no id
+    assert meshio._obj_arrays(bad) is None
+    (tmp_path / "b.obj").write_bytes(bad)
+    with pytest.raises(FileFormatError, match="cannot parse OBJ"):
+        read_mesh(str(tmp_path / "b.obj"))
