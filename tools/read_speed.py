@@ -2,8 +2,8 @@
 
 Writes, in a temporary folder, the kinds of file a scanner exports at a size where reading
 shows: a quad mesh of N x N vertices as binary PLY, ASCII PLY and OBJ (with texture
-coordinates, `f v/vt` faces), and the same surface triangulated as a binary STL (a
-triangle soup whose corners the reader merges). Prints the seconds per file (best of 3):
+coordinates, `f v/vt` faces), and the same surface triangulated as binary and ASCII STL
+(a triangle soup whose corners the reader merges). Prints the seconds per file (best of 3):
 
     .venv/bin/python tools/read_speed.py [--grid 450]
 """
@@ -40,7 +40,8 @@ def write_files(folder, V, Q):
     paths = {"binary PLY (quads)": os.path.join(folder, "quads.ply"),
              "ASCII PLY (quads)": os.path.join(folder, "quads_ascii.ply"),
              "OBJ (quads, v/vt)": os.path.join(folder, "quads.obj"),
-             "binary STL (triangles)": os.path.join(folder, "triangles.stl")}
+             "binary STL (triangles)": os.path.join(folder, "triangles.stl"),
+             "ASCII STL (triangles)": os.path.join(folder, "triangles_ascii.stl")}
     with open(paths["binary PLY (quads)"], "wb") as f:
         f.write(head.format("binary_little_endian").encode() + V.tobytes() + rec.tobytes())
     with open(paths["ASCII PLY (quads)"], "w") as f:
@@ -56,6 +57,12 @@ def write_files(folder, V, Q):
     stl["v"] = V[T]
     with open(paths["binary STL (triangles)"], "wb") as f:
         f.write(b"\0" * 80 + np.array([len(T)], "<u4").tobytes() + stl.tobytes())
+    with open(paths["ASCII STL (triangles)"], "w") as f:
+        f.write("solid sheet\n")
+        facet = ("facet normal 0 0 1\n outer loop\n" + "  vertex %.7g %.7g %.7g\n" * 3
+                 + " endloop\nendfacet")
+        np.savetxt(f, V[T].reshape(len(T), 9), fmt=facet)
+        f.write("endsolid sheet\n")
     return paths
 
 

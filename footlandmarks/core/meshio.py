@@ -5,7 +5,9 @@ trimesh. Files are read in their own coordinates (no axis conversion), so a
 mesh and a landmark file written in the same frame always agree. Polygons are
 fan-triangulated; PLY and OBJ keep their vertex order (vertex ids matter for
 landmark annotations); STL, which stores triangle soup, gets identical corners
-merged.
+merged (in np.unique's order). PLY is core/ply.py; an OBJ is read in whole-file
+numpy steps where its layout allows (most files) and line by line otherwise.
+Scanner files run to millions of faces: `tools/read_speed.py` times each reader.
 """
 from __future__ import annotations
 
@@ -154,12 +156,8 @@ def _read_stl(data: bytes) -> Mesh:
     if len(data) >= 84 and len(data) == 84 + 50 * n:
         corners = _stl_binary(data, n)
     else:
-        text = data.decode("ascii", "replace")
-        if "facet" in text.lower():
-            corners = np.array([ln.split()[1:4] for ln in text.splitlines()
-                                if ln.lstrip()[:6].lower() == "vertex"], dtype=np.float64)
-            if len(corners) % 3:
-                raise FileFormatError("an ASCII STL facet without three vertices")
+        if _STL_FACET.search(data):
+            corners = _stl_ascii(data)
         elif n and len(data) > 84 + 50 * n:
             corners = _stl_binary(data, n)      # some exporters pad a binary STL's end
         else:
@@ -168,6 +166,22 @@ def _read_stl(data: bytes) -> Mesh:
     F = inv.reshape(-1, 3).astype(np.int64)
     F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
     return Mesh(V, F if len(F) else None)
+
+
+_STL_FACET = re.compile(rb"(?i)facet")
+_STL_VERTEX = re.compile(rb"(?im)^[ \t]*vertex[ \t]+(\S+[ \t]+\S+[ \t]+\S+)")
+
+
+def _stl_ascii(data):
+    """An ASCII STL's corners: each 'vertex x y z' line (keywords in any case)."""
+    found = _STL_VERTEX.findall(data)
+    try:
+        corners = np.array(b" ".join(found).split(), dtype=np.float64).reshape(-1, 3)
+    except ValueError:
+        raise FileFormatError("a 'vertex' line whose coordinates are not numbers") from None
+    if len(corners) % 3:
+        raise FileFormatError("an ASCII STL facet without three vertices")
+    return corners
 
 
 def _stl_binary(data, n):

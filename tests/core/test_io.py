@@ -58,6 +58,8 @@ def test_shared_data_reads(data_dir, standard_dir):
     (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\nendfacet\n", ".stl",
      "without three vertices"),
     (b"v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", ".obj", "vertex 2 .* fewer than 3"),
+    (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 one 0\nendloop\n"
+     b"endfacet\n", ".stl", "not numbers"),
     (b"", ".stl", "neither a binary STL"),
     (b"hello", ".xyz", "unsupported"),
 ])
