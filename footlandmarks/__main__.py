@@ -57,7 +57,7 @@ def main(argv=None) -> int:
                    help="use every annotated mesh in the .blend as a template")
     b.add_argument("--combine", choices=["best", "median"], default="best",
                    help="with several templates: the best fit's landmarks, or the per-landmark median")
-    b.add_argument("--scans", required=True, help="folder of PLY/OBJ/STL scans")
+    b.add_argument("--scans", required=True, help="folder of PLY/OBJ/STL scans (XYZ text for point clouds)")
     b.add_argument("--out", required=True, help="output folder")
     b.add_argument("--blend", action="store_true", help="also save results.blend with everything")
     b.add_argument("--both-feet", action="store_true",

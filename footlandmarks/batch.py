@@ -105,7 +105,7 @@ def list_scans(scan_dir: str) -> list[str]:
                    if f.lower().endswith(MESH_EXTENSIONS) and not f.startswith(".")
                    and os.path.isfile(os.path.join(scan_dir, f)))
     if not scans:
-        raise BatchError(f"no PLY, OBJ or STL files in {scan_dir}")
+        raise BatchError(f"no PLY, OBJ, STL or XYZ files in {scan_dir}")
     return scans
 
 

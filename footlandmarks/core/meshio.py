@@ -1,4 +1,4 @@
-"""Read and write triangle meshes and point clouds: PLY, OBJ, STL.
+"""Read and write triangle meshes and point clouds: PLY, OBJ, STL, and XYZ point clouds.
 
 numpy only, so batch runs, the benchmark and tests need neither Blender nor
 trimesh. Files are read in their own coordinates (no axis conversion), so a
@@ -26,7 +26,7 @@ from .ply import fan_triangulate, read_ply, write_ply
 
 __all__ = ["MESH_EXTENSIONS", "Mesh", "read_mesh", "write_ply"]
 
-MESH_EXTENSIONS = (".ply", ".obj", ".stl")
+MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".xyz")
 
 
 @dataclass
@@ -42,12 +42,12 @@ class Mesh:
 
 
 def read_mesh(path: str) -> Mesh:
-    """Read a PLY, OBJ or STL file; raise FileFormatError with the reason if it cannot."""
+    """Read a PLY, OBJ, STL or XYZ file; raise FileFormatError with the reason if it cannot."""
     ext = os.path.splitext(path)[1].lower()
-    readers = {".ply": _read_ply, ".obj": _read_obj, ".stl": _read_stl}
+    readers = {".ply": _read_ply, ".obj": _read_obj, ".stl": _read_stl, ".xyz": _read_xyz}
     if ext not in readers:
-        raise FileFormatError(
-            f"{path}: unsupported mesh format {ext or '(no extension)'}; use PLY, OBJ or STL")
+        raise FileFormatError(f"{path}: unsupported mesh format {ext or '(no extension)'}; "
+                              "use PLY, OBJ, STL or XYZ")
     if not os.path.isfile(path):
         what = "a folder, not a file" if os.path.isdir(path) else "no such file"
         raise FileFormatError(f"{path}: {what}")
@@ -208,3 +208,43 @@ def _unique_rows(P):
     inv = np.empty(len(P), dtype=np.int64)
     inv[order] = np.cumsum(new) - 1
     return S[new].astype(np.float64), inv
+
+
+# --------------------------------------------------------------------------- XYZ
+
+def _read_xyz(data: bytes) -> Mesh:
+    """A point cloud as text (a scanner's or CloudCompare's ASCII export): one point per line,
+    x y z first and anything after (normals, colours) ignored, separated by spaces, tabs or
+    commas; lines starting with # or // are comments, and a first line of words a header."""
+    lines = [ln for ln in data.replace(b",", b" ").replace(b"\t", b" ").split(b"\n")
+             if ln.strip() and not ln.lstrip().startswith((b"#", b"//"))]
+    if lines and not _is_number(lines[0].split()[0]):
+        lines = lines[1:]                        # "x y z nx ny nz"
+    if not lines:
+        return Mesh(np.zeros((0, 3)), None)
+    widths = np.array([len(ln.split()) for ln in lines])
+    short = np.flatnonzero(widths < 3)
+    if len(short):
+        raise FileFormatError(f"point {short[0] + 1} has fewer than 3 coordinates "
+                              f"({lines[short[0]].strip().decode('ascii', 'replace')!r})")
+    try:
+        if not np.all(widths == widths[0]):
+            raise ValueError
+        P = np.array(b" ".join(lines).split(), dtype=np.float64).reshape(len(lines), -1)[:, :3]
+    except ValueError:                           # rows of several lengths, or words after x y z
+        first = [ln.split()[:3] for ln in lines]
+        try:
+            P = np.array(first, dtype=np.float64)
+        except ValueError:
+            bad = next(i for i, t in enumerate(first) if not all(map(_is_number, t)))
+            raise FileFormatError(f"point {bad + 1} is not three numbers "
+                                  f"({lines[bad].strip().decode('ascii', 'replace')!r})") from None
+    return Mesh(np.ascontiguousarray(P), None)
+
+
+def _is_number(token: bytes) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False

@@ -174,5 +174,5 @@ def test_batch_lists_the_scans_and_not_hidden_files_or_folders(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "._scan.stl").write_bytes(b"x")
-    with pytest.raises(BatchError, match="no PLY, OBJ or STL"):
+    with pytest.raises(BatchError, match="no PLY, OBJ, STL or XYZ"):
         list_scans(str(empty))

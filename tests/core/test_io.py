@@ -61,7 +61,7 @@ def test_shared_data_reads(data_dir, standard_dir):
     (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 one 0\nendloop\n"
      b"endfacet\n", ".stl", "not numbers"),
     (b"", ".stl", "neither a binary STL"),
-    (b"hello", ".xyz", "unsupported"),
+    (b"hello", ".pcd", "unsupported"),
 ])
 def test_bad_mesh_files(tmp_path, content, ext, message):
     p = tmp_path / ("bad" + ext)
@@ -203,3 +203,22 @@ def test_obj_with_colours_normals_and_negative_ids_whole_file_path(tmp_path):
     (tmp_path / "b.obj").write_bytes(bad)
     with pytest.raises(FileFormatError, match="cannot parse OBJ"):
         read_mesh(str(tmp_path / "b.obj"))
+
+
+def test_xyz_point_clouds(tmp_path):
+    (tmp_path / "a.xyz").write_bytes(
+        b"// exported by a scanner\r\nx y z nx ny nz\r\n0.1 0.2 0.3 0 0 1\r\n1.5\t2.5\t3.5\t0\t0\t1\r\n"
+        b"# a comment\r\n\r\n-1,-2,-3,0,1,0\r\n")
+    m = read_mesh(str(tmp_path / "a.xyz"))
+    assert m.faces is None and m.vertices.tolist() == [[0.1, 0.2, 0.3], [1.5, 2.5, 3.5], [-1, -2, -3]]
+    (tmp_path / "b.xyz").write_text("0 0 0\n1 0 0 255 0 0\n0 1 0 red\n")     # rows of several kinds
+    assert read_mesh(str(tmp_path / "b.xyz")).vertices.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    (tmp_path / "c.xyz").write_text("0 0 0\n1 0\n")
+    with pytest.raises(FileFormatError, match="point 2 has fewer than 3"):
+        read_mesh(str(tmp_path / "c.xyz"))
+    (tmp_path / "d.xyz").write_text("0 0 0\n1 0 zero\n")
+    with pytest.raises(FileFormatError, match="point 2 is not three numbers"):
+        read_mesh(str(tmp_path / "d.xyz"))
+    (tmp_path / "e.xyz").write_text("# nothing\n")
+    with pytest.raises(FileFormatError, match="holds no vertices"):
+        read_mesh(str(tmp_path / "e.xyz"))
