@@ -27,6 +27,7 @@ import numpy as np
 from . import validate
 from .ankle_cut import MISPOSED, cut_warning, find_cut, low_part
 from .baselines import cpd_nonrigid
+from .blas_threads import one_blas_thread
 from .correspondences import TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
 from .errors import FootLandmarksError, InputError, SeveralPartsError
@@ -131,8 +132,9 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
     Never modifies the arrays passed in.
     """
     opts = (options or Options()).replace(**overrides).validate()
-    return _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
-                         target_faces, method, progress, both=False)[0]
+    with one_blas_thread():
+        return _predict_feet(opts, template_vertices, template_landmarks, target_points,
+                             template_faces, target_faces, method, progress, both=False)[0]
 
 
 def predict_feet(template_vertices, template_landmarks, target_points, *, template_faces=None,
@@ -144,8 +146,9 @@ def predict_feet(template_vertices, template_landmarks, target_points, *, templa
     made once: 4 registrations against 7 for the two calls on touching feet, 2 against 4 apart).
     Arguments as predict_landmarks."""
     opts = (options or Options()).replace(**overrides).validate()
-    return _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
-                         target_faces, method, progress, both=True)
+    with one_blas_thread():
+        return _predict_feet(opts, template_vertices, template_landmarks, target_points,
+                             template_faces, target_faces, method, progress, both=True)
 
 
 def _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
