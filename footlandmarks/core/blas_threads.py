@@ -8,9 +8,10 @@ busy process a 5k case took 1.82 s, 0.94 s on one thread (1.0 s either way when 
 landmarks the same to 1e-16 m; docs/method-notes.md, "Speed").
 
 numpy and scipy wheels each bundle their own OpenBLAS. Both are found by their file
-(numpy.libs/ and scipy.libs/ on Linux and Windows, .dylibs/ on macOS), set through their
-own C call for the duration and put back afterwards. Any other BLAS (MKL, Accelerate, a
-system OpenBLAS) is left alone, and so is everything when a library cannot be found.
+(numpy.libs/ and scipy.libs/ on Linux and Windows, .dylibs/ on macOS; on Linux also any
+OpenBLAS the process has loaded, such as a distribution's), set through their own C call for
+the duration and put back afterwards. Any other BLAS (MKL, Accelerate, reference BLAS) is
+left alone, and so is everything when a library cannot be found.
 """
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ _found = None                  # [(set, get)] once looked up
 
 
 def _library_files() -> list:
-    """The OpenBLAS files numpy and scipy bundle, where their wheels put them."""
+    """The OpenBLAS files numpy and scipy bundle, where their wheels put them, and on Linux
+    any other OpenBLAS the process has loaded (a distribution's numpy uses the system one)."""
     files = []
     for name in ("numpy", "scipy"):
         try:
@@ -43,7 +45,16 @@ def _library_files() -> list:
         for folder in (os.path.join(os.path.dirname(pkg), name + ".libs"),
                        os.path.join(pkg, ".dylibs"), os.path.join(pkg, ".libs")):
             files += sorted(glob.glob(os.path.join(folder, "*openblas*")))
-    return files
+    try:
+        with open("/proc/self/maps") as f:
+            files += sorted({ln.split(None, 5)[5].strip() for ln in f
+                             if "openblas" in ln and len(ln.split(None, 5)) == 6})
+    except OSError:                                  # not Linux
+        pass
+    unique = {}
+    for path in files:
+        unique.setdefault(os.path.realpath(path), path)
+    return list(unique.values())
 
 
 def _thread_calls() -> list:
