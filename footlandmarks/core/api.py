@@ -129,7 +129,9 @@ def predict_landmarks(template_vertices, template_landmarks, target_points, *,
         at every ICP iteration; an exception it raises (a user's cancel) ends the run there.
 
     Raises a FootLandmarksError (a ValueError) with a readable message for bad input.
-    Never modifies the arrays passed in.
+    Never modifies the arrays passed in. numpy's and scipy's OpenBLAS run on one thread while
+    it works (core/blas_threads.py; faster where another thread or program is busy) and get
+    their thread counts back after.
     """
     opts = (options or Options()).replace(**overrides).validate()
     with one_blas_thread():
