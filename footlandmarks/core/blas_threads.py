@@ -62,6 +62,10 @@ def _thread_calls() -> list:
     global _found
     if _found is None:
         _found = []
+        try:
+            import scipy.linalg  # noqa: F401  (loads scipy's BLAS, so that the maps show it)
+        except Exception:                            # noqa: BLE001
+            pass
         for path in _library_files():
             try:
                 lib = ctypes.CDLL(path)              # the loaded library: the same handle
