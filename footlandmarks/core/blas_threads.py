@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import glob
+import importlib
 import os
 import threading
 
@@ -63,7 +64,7 @@ def _thread_calls() -> list:
     if _found is None:
         _found = []
         try:
-            import scipy.linalg  # noqa: F401  (loads scipy's BLAS, so that the maps show it)
+
         except Exception:                            # noqa: BLE001
             pass
         for path in _library_files():
