@@ -64,7 +64,7 @@ def _thread_calls() -> list:
     if _found is None:
         _found = []
         try:
-
+            importlib.import_module("scipy.linalg")  # loads scipy's BLAS: the maps show it
         except Exception:                            # noqa: BLE001
             pass
         for path in _library_files():
