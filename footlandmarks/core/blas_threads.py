@@ -62,7 +62,7 @@ def _thread_calls() -> list:
     """[(set, get)] C functions of each bundled OpenBLAS that has them."""
     global _found
     if _found is None:
-        _found = []
+        found = []                 # published whole: a caller on another thread sees all or none
         try:
             importlib.import_module("scipy.linalg")  # loads scipy's BLAS: the maps show it
         except Exception:                            # noqa: BLE001
@@ -77,8 +77,9 @@ def _thread_calls() -> list:
                 if set_fn is not None and get_fn is not None:
                     set_fn.argtypes, set_fn.restype = [ctypes.c_int], None
                     get_fn.argtypes, get_fn.restype = [], ctypes.c_int
-                    _found.append((set_fn, get_fn))
+                    found.append((set_fn, get_fn))
                     break
+        _found = found
     return _found
 
 

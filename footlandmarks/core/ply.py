@@ -133,12 +133,11 @@ def _binary_lists(body, pos, count, props, order, name):
     steps = _list_steps(props, order)
     first = _walk_binary(body, pos, 1, steps, name)[2]
     fields = []
-    for i, ((fmt, size, t), (_, p)) in enumerate(zip(steps, props)):
-        ct = p[1] if isinstance(p, tuple) else None
-        if fmt is None:
-            fields.append((f"s{i}", order + t))
+    for i, (_, t) in enumerate(props):
+        if isinstance(t, tuple):
+            fields += [(f"n{i}", order + t[1]), (f"v{i}", order + t[2], (first[i],))]
         else:
-            fields += [(f"n{i}", order + ct), (f"v{i}", order + t, (first[i],))]
+            fields.append((f"s{i}", order + t))
     rec = np.dtype(fields)
     if len(body) - pos >= rec.itemsize * count:
         arr = np.frombuffer(body, dtype=rec, count=count, offset=pos)
