@@ -17,25 +17,58 @@ LANDMARK_ID = "landmark_id"
 
 # ----------------------------------------------------------------------------- meshes
 
+# what a scan may be: a mesh (faces or loose vertices) or a point cloud object (Blender 4.5+)
+SCAN_TYPES = ('MESH', 'POINTCLOUD')
+
+
+def is_scan_type(ob) -> bool:
+    return ob is not None and ob.type in SCAN_TYPES
+
+
+def _positions(data) -> np.ndarray:
+    """A mesh's or point cloud's "position" attribute as a flat float32 buffer."""
+    n = len(data.attributes["position"].data) if "position" in data.attributes else 0
+    co = np.empty(n * 3, dtype=np.float32)
+    if n:
+        data.attributes["position"].data.foreach_get("vector", co)
+    return co
+
+
+def _evaluated_points(ob_eval) -> np.ndarray:
+    """The point cloud an object's modifiers output (Geometry Nodes' Mesh to Points), where
+    this Blender can say (4.3+: evaluated_geometry); else nothing."""
+    if not hasattr(ob_eval, "evaluated_geometry"):
+        return np.empty(0, dtype=np.float32)
+    geometry = ob_eval.evaluated_geometry()     # held: its point cloud goes with it
+    pc = geometry.pointcloud
+    return _positions(pc) if pc is not None else np.empty(0, dtype=np.float32)
+
+
 def world_mesh(obj, depsgraph=None) -> tuple[np.ndarray, np.ndarray | None]:
     """Evaluated vertices in world space (modifiers, shape keys, transforms applied) and triangles.
 
-    Reads the evaluated copy only; the user's object and mesh are untouched.
+    A point cloud object gives its points and no faces, as does a mesh whose modifiers turn it
+    into points. Reads the evaluated copy only; the user's object and data are untouched.
     """
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     ob_eval = obj.evaluated_get(depsgraph)
-    me = ob_eval.to_mesh()
-    try:
-        n = len(me.vertices)
-        co = np.empty(n * 3, dtype=np.float32)
-        if n:
-            me.attributes["position"].data.foreach_get("vector", co)
-        me.calc_loop_triangles()
-        tris = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
-        if len(tris):
-            me.loop_triangles.foreach_get("vertices", tris)
-    finally:
-        ob_eval.to_mesh_clear()
+    tris = np.empty(0, dtype=np.int32)
+    if obj.type == 'POINTCLOUD':
+        co = _positions(ob_eval.data)
+        if not len(co):
+            co = _evaluated_points(ob_eval)
+    else:
+        me = ob_eval.to_mesh()
+        try:
+            co = _positions(me)
+            me.calc_loop_triangles()
+            tris = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
+            if len(tris):
+                me.loop_triangles.foreach_get("vertices", tris)
+        finally:
+            ob_eval.to_mesh_clear()
+        if not len(co):
+            co = _evaluated_points(ob_eval)
     M = np.array(ob_eval.matrix_world, dtype=np.float64)
     V = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T + M[:3, 3]
     F = tris.reshape(-1, 3).astype(np.int64) if len(tris) else None
@@ -105,7 +138,7 @@ def duplicate_ids(empties) -> dict:
 def landmark_owner(ob):
     """The mesh whose landmarks a click on ob means: a landmark Empty's parent, a fitted copy's
     scan (a click on either in the viewport is about that scan's landmarks), else ob itself."""
-    if ob.type == 'EMPTY' and ob.parent is not None and ob.parent.type == 'MESH':
+    if ob.type == 'EMPTY' and is_scan_type(ob.parent):
         return ob.parent
     if ob.get("footlandmarks_template") is not None:
         if SCAN_REF in ob.keys():

@@ -39,6 +39,12 @@ class UserError(Exception):
     """A problem with the scene the user can fix; reported, never a traceback."""
 
 
+def _a_type(ob) -> str:
+    """'a curve', 'an empty', 'a point cloud': the object's type as a message says it."""
+    word = ob.type.lower().replace("_", " ").replace("pointcloud", "point cloud")
+    return ("an " if word[0] in "aeiou" else "a ") + word
+
+
 def resolve_objects(context, template_name: str, target_name: str):
     """(template, target) from explicit names, else the panel settings, else the selection."""
     settings = getattr(context.scene, "footlandmarks", None)
@@ -68,9 +74,10 @@ def resolve_objects(context, template_name: str, target_name: str):
     if template is None:
         raise UserError("no template: select the template and the scan (scan active), pick it in "
                         "the Foot panel, or pass template='name'")
-    for ob, role in ((template, "template"), (target, "scan")):
-        if ob.type != 'MESH':
-            raise UserError(f"the {role} '{ob.name}' is a {ob.type.lower()}, not a mesh")
+    if template.type != 'MESH':
+        raise UserError(f"the template '{template.name}' is {_a_type(template)}, not a mesh")
+    if not convert.is_scan_type(target):
+        raise UserError(f"the scan '{target.name}' is {_a_type(target)}, not a mesh or a point cloud")
     if template == target:
         raise UserError(f"'{template.name}' is both the template and the scan; pick two objects")
     return template, target
@@ -109,7 +116,9 @@ def gather_inputs(context, template, target, extra_templates=()) -> Inputs:
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
     X, FX = convert.world_mesh(target, depsgraph)
     if len(X) == 0:
-        raise UserError(f"the mesh '{target.name}' is empty: it has no vertices")
+        raise UserError(f"the point cloud '{target.name}' is empty: it has no points"
+                        if target.type == 'POINTCLOUD' else
+                        f"the mesh '{target.name}' is empty: it has no vertices")
     return Inputs(templates, X, FX)
 
 
@@ -271,7 +280,7 @@ def selected_scans(context, template) -> list:
     """The selected meshes a Selected Scans run puts landmarks on, by name: all but the template
     and what earlier predictions made."""
     scans = [o for o in (context.selected_objects or [])
-             if o.type == 'MESH' and o != template and not made_by_a_prediction(o)]
+             if convert.is_scan_type(o) and o != template and not made_by_a_prediction(o)]
     return sorted(scans, key=lambda o: o.name)
 
 
@@ -291,7 +300,7 @@ def selection_template(context, name: str):
         raise UserError("no template: pick it in the Foot panel, or select the scans and then the "
                         "template (active)")
     if template.type != 'MESH':
-        raise UserError(f"the template '{template.name}' is a {template.type.lower()}, not a mesh")
+        raise UserError(f"the template '{template.name}' is {_a_type(template)}, not a mesh")
     return template
 
 
@@ -346,7 +355,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             template = selection_template(context, self.template)
             targets = selected_scans(context, template)
             if not targets:
-                raise UserError("no scans selected: select the scans (meshes) besides the template")
+                raise UserError("no scans selected: select the scans (meshes or point clouds) "
+                                "besides the template")
             self.scans.clear()
             for o in targets:
                 self.scans.add().name = o.name
@@ -460,7 +470,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                                        "in the system console"))
             return
         target = bpy.data.objects.get(name)
-        if target is None or target.type != 'MESH':
+        if not convert.is_scan_type(target):
             self._failed.append((name, f"the scan '{name}' went while its landmarks were "
                                        "computed; nothing was written"))
             return

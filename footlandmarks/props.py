@@ -19,6 +19,10 @@ def _is_mesh(self, obj):
     return obj is not None and obj.type == 'MESH'
 
 
+def _is_scan(self, obj):
+    return convert.is_scan_type(obj)
+
+
 _OURS = Options()
 
 
@@ -123,8 +127,8 @@ def _search_names(self, context, edit_text):
 class FOOTLM_PG_settings(RegistrationOptions, bpy.types.PropertyGroup):
     template: PointerProperty(name="Template", type=bpy.types.Object, poll=_is_mesh,
                               description="Annotated template foot (a mesh with landmark Empties)")
-    target: PointerProperty(name="Scan", type=bpy.types.Object, poll=_is_mesh,
-                            description="Scan to put the landmarks on")
+    target: PointerProperty(name="Scan", type=bpy.types.Object, poll=_is_scan,
+                            description="Scan to put the landmarks on (a mesh or a point cloud)")
     templates: PointerProperty(name="More Templates", type=bpy.types.Collection,
                                description="Optional: a collection of annotated templates; each is "
                                            "registered and the best fit kept")
