@@ -17,7 +17,8 @@ LANDMARK_ID = "landmark_id"
 
 # ----------------------------------------------------------------------------- meshes
 
-# what a scan may be: a mesh (faces or loose vertices) or a point cloud object (Blender 4.5+)
+# what a scan may be: a mesh (faces or loose vertices) or a point cloud object (Blender 5.x
+# makes them; 4.2 and 4.3 cannot)
 SCAN_TYPES = ('MESH', 'POINTCLOUD')
 
 
@@ -36,7 +37,7 @@ def _positions(data) -> np.ndarray:
 
 def _evaluated_points(ob_eval) -> np.ndarray:
     """The point cloud an object's modifiers output (Geometry Nodes' Mesh to Points), where
-    this Blender can say (4.3+: evaluated_geometry); else nothing."""
+    this Blender can say (evaluated_geometry: 5.x, not 4.2 or 4.3); else nothing."""
     if not hasattr(ob_eval, "evaluated_geometry"):
         return np.empty(0, dtype=np.float32)
     geometry = ob_eval.evaluated_geometry()     # held: its point cloud goes with it
