@@ -115,6 +115,10 @@ def gather_inputs(context, template, target, extra_templates=()) -> Inputs:
     depsgraph = context.evaluated_depsgraph_get()
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
     X, FX = convert.world_mesh(target, depsgraph)
+    if len(X) == 0 and target.type == 'MESH' and len(target.data.vertices):
+        # modifiers that delete everything, or make points where this Blender cannot read them
+        raise UserError(f"the mesh '{target.name}' has no vertices after its modifiers (turn them "
+                        "off in the viewport; points made by Geometry Nodes are read from Blender 5)")
     if len(X) == 0:
         raise UserError(f"the point cloud '{target.name}' is empty: it has no points"
                         if target.type == 'POINTCLOUD' else

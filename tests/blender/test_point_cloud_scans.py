@@ -142,3 +142,15 @@ def test_a_point_cloud_is_no_template(template, standard_dir):
     cloud = make_point_cloud("cloud", m.vertices)
     with pytest.raises(RuntimeError, match="template 'cloud' is a point cloud, not a mesh"):
         bpy.ops.footlandmarks.predict(template=cloud.name, target=template.name)
+
+
+def test_a_mesh_its_modifiers_empty_is_named_as_such(template):
+    """Modifiers that leave nothing (here a Geometry Nodes group whose output is unconnected):
+    the message says the modifiers did it, not that the mesh is empty."""
+    scan = make_object("emptied", np.random.default_rng(0).normal(size=(300, 3)) * 0.05)
+    ng = bpy.data.node_groups.new("nothing", 'GeometryNodeTree')
+    ng.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+    ng.nodes.new('NodeGroupOutput')
+    scan.modifiers.new("nothing", 'NODES').node_group = ng
+    with pytest.raises(RuntimeError, match="'emptied' has no vertices after its modifiers"):
+        bpy.ops.footlandmarks.predict(template=template.name, target=scan.name)
