@@ -1,4 +1,5 @@
-"""python -m footlandmarks batch|demo  (needs Blender: the bpy module, or blender -b; see README)."""
+"""python -m footlandmarks batch|demo (needs Blender: the bpy module, or blender -b; see README)
+and calibrate (no Blender)."""
 from __future__ import annotations
 
 import argparse
@@ -63,9 +64,26 @@ def main(argv=None) -> int:
     b.add_argument("--both-feet", action="store_true",
                    help="a scan holding two feet gives both: <scan>.landmarks.* for the template's "
                         "side, <scan>.other_foot.landmarks.* for the other")
+    c = sub.add_parser("calibrate", parents=[common],
+                       help="move a template's landmarks to where annotated scans say they are "
+                            "(no Blender needed)")
+    c.add_argument("--template", required=True, help="template mesh (PLY/OBJ/STL)")
+    c.add_argument("--landmarks", required=True, help="the template's landmarks (JSON or CSV)")
+    c.add_argument("--scans", required=True,
+                   help="folder of annotated scans: each scan's landmarks in <scan>.json, "
+                        "<scan>.landmarks.json or <scan>.csv beside it")
+    c.add_argument("--out", required=True, help="the calibrated landmark file to write (JSON)")
     d = sub.add_parser("demo", parents=[common], help="the whole pipeline on the shared sample data")
     d.add_argument("--out", default="out/demo")
     a = ap.parse_args(argv)
+    if a.command == "calibrate":
+        from .calibrate import main_calibrate
+        try:
+            opts = _options(a)
+        except FootLandmarksError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        return main_calibrate(a, opts)
     from .batch import BatchError, run_batch, run_demo
     try:
         opts = _options(a)

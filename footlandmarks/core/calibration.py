@@ -1,0 +1,161 @@
+"""A template's landmarks calibrated to an annotator, from scans that annotator marked.
+
+Part of a transfer's error is the same on every scan: where the template's annotator put
+"arch2" and where this clinic's does, or a slide of the fit along a smooth side that repeats
+from foot to foot (docs/method-notes.md, "Where the remaining error is"). Registering the
+template onto scans whose landmarks are known shows it: each case's error, mapped back
+through the fit's local linear map at the landmark into the template's frame, is an offset on
+the template; their mean, shrunk towards zero as far as the cases disagree (positive-part
+James-Stein: a landmark whose offsets scatter around nothing is left where it is), moves the
+template's landmark. The result is an ordinary landmark set for the same template mesh, so
+every other path (Blender, batch, the API) uses it unchanged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .api import Result, predict_landmarks
+from .errors import InputError
+from .geometry import closest_points_on_mesh
+from .options import Options
+
+LOCAL_POINTS = 60       # template vertices around a landmark that give the fit's local map
+FAILED_FACTOR = 3.0     # a case this many times the median case's error is a failed fit: left out
+ON_SURFACE = 0.01       # a landmark this close to the template's surface (its size's fraction)
+                        # is kept on it after the move
+
+
+@dataclass
+class Calibration:
+    """What calibrate() found. Distances in the template's units, errors in the scans'."""
+
+    landmarks: dict                     # the calibrated template landmarks
+    moved: dict                         # name -> how far the landmark moved on the template
+    offsets: dict                       # name -> (n, 3) each used case's offset, template frame
+    shrink: dict                        # name -> the share of the mean offset applied (0..1)
+    case_errors: dict                   # case -> mean landmark error before, in the scans' units
+    estimated_errors: dict              # case -> the same with the others' calibration (left out
+                                        # in turn; the fit's local maps, no new registration)
+    used: list = field(default_factory=list)       # the cases learnt from
+    left_out: list = field(default_factory=list)   # (case, why) of cases not learnt from
+    results: dict = field(default_factory=dict)    # case -> the registration's Result
+
+
+def local_map(template_vertices: np.ndarray, deformed_vertices: np.ndarray, point: np.ndarray,
+              tree: cKDTree | None = None, k: int = LOCAL_POINTS) -> np.ndarray:
+    """The fit's linear map (3 x 3, template -> scan) around point: least squares over the k
+    template vertices nearest it, centred (so the fit's local translation drops out)."""
+    tree = tree or cKDTree(template_vertices)
+    _, nb = tree.query(point, k=min(k, len(template_vertices)))
+    a = template_vertices[nb] - template_vertices[nb].mean(0)
+    b = deformed_vertices[nb] - deformed_vertices[nb].mean(0)
+    m, *_ = np.linalg.lstsq(a, b, rcond=None)          # a @ m ~ b
+    return m.T
+
+
+def template_offsets(template_vertices, template_landmarks: dict, result: Result, truth: dict,
+                     tree: cKDTree | None = None) -> dict:
+    """name -> the case's error (truth - prediction) as an offset on the template, for the
+    landmarks truth has."""
+    tree = tree or cKDTree(template_vertices)
+    out = {}
+    for name, p in result.landmarks.items():
+        if name not in truth:
+            continue
+        A = local_map(template_vertices, result.deformed_vertices, template_landmarks[name], tree)
+        out[name] = np.linalg.solve(A, np.asarray(truth[name], dtype=np.float64) - p)
+    return out
+
+
+def shrunk_mean(offsets: np.ndarray) -> tuple[np.ndarray, float]:
+    """(mean offset times its share, the share): positive-part James-Stein towards zero, the
+    share 1 - (spread / n) / |mean|^2; no share for fewer than two cases."""
+    n = len(offsets)
+    if n < 2:
+        return np.zeros(3), 0.0
+    mean = offsets.mean(0)
+    noise = offsets.var(0, ddof=1).sum() / n
+    share = float(np.clip(1.0 - noise / max(float(mean @ mean), 1e-300), 0.0, 1.0))
+    return mean * share, share
+
+
+def calibrate(template_vertices, template_landmarks: dict, cases, template_faces=None,
+              options: Options | None = None, progress=None) -> Calibration:
+    """Calibrate template_landmarks from annotated scans.
+
+    cases: (name, scan points, scan faces or None, {landmark: position}) per scan, in the
+    scan's own units and frame. Each scan is registered with options (the defaults if None);
+    progress(i, n, name) is called before each. Raises InputError with fewer than two usable
+    cases or when no case names any of the template's landmarks.
+    """
+    V = np.asarray(template_vertices, dtype=np.float64)
+    L = {n: np.asarray(p, dtype=np.float64) for n, p in template_landmarks.items()}
+    cases = list(cases)
+    tree = cKDTree(V)
+    per_case, errors, results, left_out = {}, {}, {}, []
+    for i, (name, X, FX, truth) in enumerate(cases):
+        if progress is not None:
+            progress(i, len(cases), name)
+        shared = [n for n in L if n in truth]
+        if not shared:
+            left_out.append((name, "names none of the template's landmarks"))
+            continue
+        r = predict_landmarks(V, L, X, template_faces=template_faces, target_faces=FX,
+                              options=options)
+        results[name] = r
+        per_case[name] = template_offsets(V, L, r, truth, tree)
+        errors[name] = float(np.mean([np.linalg.norm(np.asarray(truth[n]) - r.landmarks[n])
+                                      for n in shared]))
+    if errors:
+        typical = float(np.median(list(errors.values())))
+        for name, e in errors.items():
+            if e > FAILED_FACTOR * typical:
+                left_out.append((name, f"its fit failed ({e:.4g} against {typical:.4g} typical)"))
+                del per_case[name]
+    if len(per_case) < 2:
+        raise InputError(f"calibration needs at least two annotated scans whose fits worked; "
+                         f"{len(per_case)} of {len(cases)} were usable"
+                         + "".join(f"; {c}: {why}" for c, why in left_out))
+    offsets = {n: np.array([o[n] for o in per_case.values() if n in o]).reshape(-1, 3) for n in L}
+    moved, shrink, new = {}, {}, {}
+    for n, O in offsets.items():
+        shift, shrink[n] = shrunk_mean(O)
+        new[n] = L[n] + shift
+    if template_faces is not None and len(template_faces):
+        F = np.asarray(template_faces)
+        names = list(L)
+        P = np.array([L[n] for n in names])
+        _, before = closest_points_on_mesh(V, F, P, tree)
+        onto, _ = closest_points_on_mesh(V, F, np.array([new[n] for n in names]), tree)
+        size = float(np.linalg.norm(V.max(0) - V.min(0)))
+        for i, n in enumerate(names):
+            if before[i] <= ON_SURFACE * size:          # annotated on the surface: kept there
+                new[n] = onto[i]
+    for n in L:
+        moved[n] = float(np.linalg.norm(new[n] - L[n]))
+    return Calibration(landmarks=new, moved=moved, offsets=offsets, shrink=shrink,
+                       case_errors=errors,
+                       estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
+                       used=list(per_case), left_out=left_out, results=results)
+
+
+def _left_out_in_turn(V, L, per_case, results, cases, tree) -> dict:
+    """case -> its mean landmark error had it been calibrated on the other cases: each
+    landmark moved by the others' shrunk mean offset, through this fit's local map."""
+    truths = {name: truth for name, _, _, truth in cases}
+    out = {}
+    for case in per_case:
+        r, truth = results[case], truths[case]
+        errs = []
+        for n, p in r.landmarks.items():
+            if n not in truth:
+                continue
+            others = np.array([o[n] for c, o in per_case.items() if c != case and n in o]).reshape(-1, 3)
+            shift, _ = shrunk_mean(others)
+            A = local_map(V, r.deformed_vertices, L[n], tree)
+            errs.append(np.linalg.norm(np.asarray(truth[n]) - (p + A @ shift)))
+        out[case] = float(np.mean(errs))
+    return out

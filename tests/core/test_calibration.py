@@ -1,0 +1,133 @@
+"""Calibrating a template's landmarks from annotated scans (core/calibration.py, the CLI)."""
+import json
+import os
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from footlandmarks.core.calibration import (calibrate, local_map, shrunk_mean,
+                                            template_offsets)
+from footlandmarks.core.errors import InputError
+from footlandmarks.core.geometry import rotation_about
+from footlandmarks.core.meshio import write_ply
+
+
+def test_the_mean_offset_is_kept_as_far_as_the_cases_agree():
+    same = np.tile([1.0, -2.0, 0.5], (6, 1))
+    shift, share = shrunk_mean(same)
+    assert share == 1.0 and np.allclose(shift, [1.0, -2.0, 0.5])
+    scattered = np.array([[1, 0, 0], [-1, 0, 0], [0, 2, 0], [0, -2, 0.0]])
+    shift, share = shrunk_mean(scattered)
+    assert share == 0.0 and np.allclose(shift, 0)
+    noisy = same + np.random.default_rng(0).normal(scale=1.0, size=same.shape)
+    shift, share = shrunk_mean(noisy)
+    assert 0 < share < 1 and np.allclose(shift, noisy.mean(0) * share)
+    assert shrunk_mean(same[:1])[1] == 0.0            # one case says nothing about spread
+
+
+def test_an_offset_goes_back_through_the_fits_local_map(template_5k):
+    """Under a known affine fit, the scan's error maps back to exactly the template offset
+    that made it."""
+    V, _, L = template_5k
+    M = rotation_about(np.array([0.3, 1.0, 0.2]), 0.7) @ np.diag([1.1, 0.9, 1.05]) * 1000
+    t = np.array([5.0, -3.0, 200.0])
+    warp = lambda P: P @ M.T + t                             # noqa: E731
+    assert np.allclose(local_map(V, warp(V), L["heel"]), M)
+    delta = {n: np.array([0.004, -0.002, 0.001]) * (i + 1) for i, n in enumerate(L)}
+    fit = SimpleNamespace(landmarks={n: warp(p) for n, p in L.items()}, deformed_vertices=warp(V))
+    truth = {n: warp(L[n] + delta[n]) for n in L if n != "arch2"}     # one landmark not marked
+    got = template_offsets(V, L, fit, truth)
+    assert set(got) == set(L) - {"arch2"}
+    assert max(np.linalg.norm(got[n] - delta[n]) for n in got) < 1e-9
+
+
+def _posed(V, k):
+    """The template in another pose and scale, as a scan would come (millimetres)."""
+    R = rotation_about(np.array([0.2, 0.3, 1.0]), 0.9 * k + 0.4)
+    s = 1000 * (1.0 + 0.04 * k)
+    t = np.array([30.0 * k, -50.0, 12.0])
+    return lambda P: s * P @ R.T + t
+
+
+@pytest.fixture(scope="module")
+def convention(template_5k):
+    """An annotator who puts the heel 7 mm from the template's heel along its surface, on
+    three scans of the template posed and scaled."""
+    V, F, L = template_5k
+    d = np.linalg.norm(V - L["heel"], axis=1)
+    other_heel = V[np.argmin(np.abs(d - 0.007))]
+    cases = []
+    for k in range(3):
+        warp = _posed(V, k)
+        truth = {n: warp(p) for n, p in L.items()}
+        truth["heel"] = warp(other_heel)
+        cases.append((f"scan_{k}", warp(V), F, truth))
+    return other_heel, cases
+
+
+def test_calibration_learns_an_annotators_convention(template_5k, convention):
+    V, F, L = template_5k
+    other_heel, cases = convention
+    cal = calibrate(V, L, cases, template_faces=F)
+    assert cal.used == ["scan_0", "scan_1", "scan_2"] and cal.left_out == []
+    assert np.linalg.norm(cal.landmarks["heel"] - other_heel) < 0.0015       # 1.5 mm of 7
+    assert abs(cal.moved["heel"] - 0.007) < 0.0015 and cal.shrink["heel"] > 0.8
+    for n in L:
+        if n != "heel":
+            assert cal.moved[n] < 0.0008, n                    # the others stay put
+    assert np.mean(list(cal.estimated_errors.values())) < 0.5 * np.mean(list(cal.case_errors.values()))
+    assert all(np.isfinite(p).all() for p in cal.landmarks.values())
+    assert np.allclose(L["heel"], template_5k[2]["heel"])       # the caller's landmarks untouched
+
+
+def test_a_case_whose_fit_failed_is_not_learnt_from(template_5k, convention):
+    V, F, L = template_5k
+    other_heel, cases = convention
+    name, X, FX, truth = cases[0]
+    wrong = {n: p + np.array([90.0, 0, 0]) for n, p in truth.items()}   # 9 cm off: not this foot
+    cal = calibrate(V, L, [*cases, ("misfit", X, FX, wrong)], template_faces=F)
+    assert [c for c, _ in cal.left_out] == ["misfit"] and "fit failed" in cal.left_out[0][1]
+    assert np.linalg.norm(cal.landmarks["heel"] - other_heel) < 0.0015
+
+
+def test_too_few_usable_cases_is_a_clear_error(template_5k, convention):
+    V, F, L = template_5k
+    _, cases = convention
+    with pytest.raises(InputError, match="at least two annotated scans"):
+        calibrate(V, L, cases[:1], template_faces=F)
+    unnamed = [(c, X, FX, {"somewhere": p["heel"]}) for c, X, FX, p in cases]
+    with pytest.raises(InputError, match="names none of the template's landmarks"):
+        calibrate(V, L, unnamed, template_faces=F)
+
+
+def test_the_command_writes_a_landmark_file_the_template_takes(tmp_path, template_5k, convention,
+                                                               capsys):
+    from footlandmarks.__main__ import main
+    from footlandmarks.core.landmarks import read_landmarks
+    V, F, L = template_5k
+    other_heel, cases = convention
+    write_ply(str(tmp_path / "template.ply"), V, F)
+    with open(tmp_path / "template.json", "w") as f:
+        json.dump({"landmarks": {n: p.tolist() for n, p in L.items()}}, f)
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for name, X, FX, truth in cases:
+        write_ply(str(scans / f"{name}.ply"), X, FX)
+        with open(scans / f"{name}.json", "w") as f:
+            json.dump({"landmarks": {n: np.asarray(p).tolist() for n, p in truth.items()}}, f)
+    write_ply(str(scans / "unmarked.ply"), cases[0][1], cases[0][2])     # no landmarks beside it
+    out = tmp_path / "calibrated.json"
+    args = ["calibrate", "--template", str(tmp_path / "template.ply"), "--landmarks",
+            str(tmp_path / "template.json"), "--scans", str(scans), "--out", str(out)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "no landmark file beside 1 scan(s), left out: unmarked.ply" in text
+    assert "heel" in text and "estimated with the calibrated ones" in text
+    got = read_landmarks(str(out))
+    assert list(got) == list(L) and np.linalg.norm(got["heel"] - other_heel) < 0.0015
+    assert json.load(open(out))["calibrated_from"] == ["scan_0", "scan_1", "scan_2"]
+    os.remove(scans / "scan_1.json")
+    os.remove(scans / "scan_2.json")
+    assert main(args) == 2
+    assert "at least two scans with their landmarks" in capsys.readouterr().err
