@@ -81,15 +81,14 @@ def run_calibration(template_path: str, landmark_path: str, scan_dir: str, out_p
     print(f"\n{'landmark':<20} {'cases':>5} {'mean offset':>12} {'share':>6} {'moved':>8}  ({unit})",
           file=out)
     for n in landmarks:
-        O = cal.offsets[n]
-        mean = float(np.linalg.norm(O.mean(0))) if len(O) else 0.0
-        print(f"{n:<20} {len(O):>5} {f * mean:>12.2f} {cal.shrink[n]:>6.2f} {f * cal.moved[n]:>8.2f}",
+        offs = cal.offsets[n]
+        mean = float(np.linalg.norm(offs.mean(0))) if len(offs) else 0.0
+        print(f"{n:<20} {len(offs):>5} {f * mean:>12.2f} {cal.shrink[n]:>6.2f} {f * cal.moved[n]:>8.2f}",
               file=out)
-    scan_mm = _to_mm(cases[0][1])
-    su = "mm" if scan_mm is not None else "scan units"
-    before = np.array(list(cal.case_errors.values())) * (scan_mm or 1.0)
-    after = np.array(list(cal.estimated_errors.values())) * (scan_mm or 1.0)
-    print(f"\nmean landmark error on these scans, mean / median over scans ({su}): "
+    before = f * np.array([cal.case_errors[c] for c in cal.used])
+    after = f * np.array([cal.estimated_errors[c] for c in cal.used])
+    print(f"\nmean landmark error on these scans, mean / median over scans ({unit}, at the "
+          "template's size): "
           f"{before.mean():.2f} / {np.median(before):.2f} with the template's landmarks; "
           f"{after.mean():.2f} / {np.median(after):.2f} estimated with the calibrated ones, each "
           "scan left out of its own calibration", file=out)

@@ -24,21 +24,23 @@ from .options import Options
 
 LOCAL_POINTS = 60       # template vertices around a landmark that give the fit's local map
 FAILED_FACTOR = 3.0     # a case this many times the median case's error is a failed fit: left out
-ON_SURFACE = 0.01       # a landmark this close to the template's surface (its size's fraction)
-                        # is kept on it after the move
+# a landmark this close to the template's surface (a fraction of its size) is kept on it
+ON_SURFACE = 0.01
 
 
 @dataclass
 class Calibration:
-    """What calibrate() found. Distances in the template's units, errors in the scans'."""
+    """What calibrate() found, in the template's units (a scan's errors divided by its fit's
+    scale, so scans in other units compare)."""
 
     landmarks: dict                     # the calibrated template landmarks
     moved: dict                         # name -> how far the landmark moved on the template
     offsets: dict                       # name -> (n, 3) each used case's offset, template frame
     shrink: dict                        # name -> the share of the mean offset applied (0..1)
-    case_errors: dict                   # case -> mean landmark error before, in the scans' units
-    estimated_errors: dict              # case -> the same with the others' calibration (left out
-                                        # in turn; the fit's local maps, no new registration)
+    case_errors: dict                   # case -> mean landmark error before
+    # case -> the same with the others' calibration (each case left out in turn; through the
+    # fit's local maps, no new registration)
+    estimated_errors: dict
     used: list = field(default_factory=list)       # the cases learnt from
     left_out: list = field(default_factory=list)   # (case, why) of cases not learnt from
     results: dict = field(default_factory=dict)    # case -> the registration's Result
@@ -108,7 +110,7 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
         results[name] = r
         per_case[name] = template_offsets(V, L, r, truth, tree)
         errors[name] = float(np.mean([np.linalg.norm(np.asarray(truth[n]) - r.landmarks[n])
-                                      for n in shared]))
+                                      for n in shared])) / r.scale
     if errors:
         typical = float(np.median(list(errors.values())))
         for name, e in errors.items():
@@ -157,5 +159,5 @@ def _left_out_in_turn(V, L, per_case, results, cases, tree) -> dict:
             shift, _ = shrunk_mean(others)
             A = local_map(V, r.deformed_vertices, L[n], tree)
             errs.append(np.linalg.norm(np.asarray(truth[n]) - (p + A @ shift)))
-        out[case] = float(np.mean(errs))
+        out[case] = float(np.mean(errs)) / r.scale
     return out

@@ -32,7 +32,9 @@ def test_an_offset_goes_back_through_the_fits_local_map(template_5k):
     V, _, L = template_5k
     M = rotation_about(np.array([0.3, 1.0, 0.2]), 0.7) @ np.diag([1.1, 0.9, 1.05]) * 1000
     t = np.array([5.0, -3.0, 200.0])
-    warp = lambda P: P @ M.T + t                             # noqa: E731
+
+    def warp(P):
+        return P @ M.T + t
     assert np.allclose(local_map(V, warp(V), L["heel"]), M)
     delta = {n: np.array([0.004, -0.002, 0.001]) * (i + 1) for i, n in enumerate(L)}
     fit = SimpleNamespace(landmarks={n: warp(p) for n, p in L.items()}, deformed_vertices=warp(V))
