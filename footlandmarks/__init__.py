@@ -5,7 +5,7 @@ batch CLI's file handling never import bpy at module level. Blender-side
 modules are imported in register().
 """
 
-_MODULES = ("props", "operators", "panel")
+_MODULES = ("props", "operators", "calibrate_operator", "panel")
 
 
 def register():

@@ -3,6 +3,7 @@
 import bpy
 
 from . import convert
+from .calibrate_operator import annotated_scans
 from .operators import running_job, selected_scans
 from .props import copy_options, draw_options
 
@@ -51,6 +52,13 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
                                  text=f"Predict on {len(scans)} Selected Scans")
             op.template, op.selected_scans = s.template.name, True
             op.templates = s.templates.name if s.templates is not None else ""
+            copy_options(s, op)
+        # two or more selected scans carry landmarks (yours, or predictions you corrected)
+        annotated = annotated_scans(context, s.template) if s.template is not None else []
+        if len(annotated) > 1:
+            op = layout.operator("footlandmarks.calibrate_template", icon='TOOL_SETTINGS',
+                                 text=f"Calibrate Template on {len(annotated)} Scans")
+            op.template = s.template.name
             copy_options(s, op)
 
 
