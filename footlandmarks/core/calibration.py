@@ -23,6 +23,7 @@ from .geometry import closest_points_on_mesh
 from .options import Options
 
 LOCAL_POINTS = 60       # template vertices around a landmark that give the fit's local map
+REGULARISATION = 0.01   # its ridge towards the rigid stage's map (a share of the mean spread)
 FAILED_FACTOR = 3.0     # a case this many times the median case's error is a failed fit: left out
 # a landmark this close to the template's surface (a fraction of its size) is kept on it
 ON_SURFACE = 0.01
@@ -47,15 +48,23 @@ class Calibration:
 
 
 def local_map(template_vertices: np.ndarray, deformed_vertices: np.ndarray, point: np.ndarray,
-              tree: cKDTree | None = None, k: int = LOCAL_POINTS) -> np.ndarray:
+              tree: cKDTree | None = None, k: int = LOCAL_POINTS,
+              prior: np.ndarray | None = None) -> np.ndarray:
     """The fit's linear map (3 x 3, template -> scan) around point: least squares over the k
-    template vertices nearest it, centred (so the fit's local translation drops out)."""
+    template vertices nearest it, centred (so the fit's local translation drops out).
+
+    A patch's vertices hardly spread along its normal, and not at all where it is flat, so
+    that direction is pinned to prior (the rigid stage's s R; identity if None) by a ridge of
+    REGULARISATION times the patch's mean spread: A = (B^T A0 + l P)(A0^T A0 + l I)^-1.
+    """
     tree = tree or cKDTree(template_vertices)
     _, nb = tree.query(point, k=min(k, len(template_vertices)))
     a = template_vertices[nb] - template_vertices[nb].mean(0)
     b = deformed_vertices[nb] - deformed_vertices[nb].mean(0)
-    m, *_ = np.linalg.lstsq(a, b, rcond=None)          # a @ m ~ b
-    return m.T
+    gram = a.T @ a
+    lam = REGULARISATION * np.trace(gram) / 3.0
+    prior = np.eye(3) if prior is None else prior
+    return np.linalg.solve((gram + lam * np.eye(3)).T, (b.T @ a + lam * prior).T).T
 
 
 def template_offsets(template_vertices, template_landmarks: dict, result: Result, truth: dict,
@@ -63,13 +72,21 @@ def template_offsets(template_vertices, template_landmarks: dict, result: Result
     """name -> the case's error (truth - prediction) as an offset on the template, for the
     landmarks truth has."""
     tree = tree or cKDTree(template_vertices)
+    prior = _rigid_map(result)
     out = {}
     for name, p in result.landmarks.items():
         if name not in truth:
             continue
-        A = local_map(template_vertices, result.deformed_vertices, template_landmarks[name], tree)
+        A = local_map(template_vertices, result.deformed_vertices, template_landmarks[name], tree,
+                      prior=prior)
         out[name] = np.linalg.solve(A, np.asarray(truth[name], dtype=np.float64) - p)
     return out
+
+
+def _rigid_map(result) -> np.ndarray | None:
+    """The rigid stage's linear part s R (with its mirror), or None where the result has none."""
+    T = getattr(result, "transform", None)
+    return None if T is None else T.s * np.asarray(T.R)
 
 
 def shrunk_mean(offsets: np.ndarray) -> tuple[np.ndarray, float]:
@@ -157,7 +174,7 @@ def _left_out_in_turn(V, L, per_case, results, cases, tree) -> dict:
                 continue
             others = np.array([o[n] for c, o in per_case.items() if c != case and n in o]).reshape(-1, 3)
             shift, _ = shrunk_mean(others)
-            A = local_map(V, r.deformed_vertices, L[n], tree)
+            A = local_map(V, r.deformed_vertices, L[n], tree, prior=_rigid_map(r))
             errs.append(np.linalg.norm(np.asarray(truth[n]) - (p + A @ shift)))
         out[case] = float(np.mean(errs)) / r.scale
     return out

@@ -26,22 +26,46 @@ def test_the_mean_offset_is_kept_as_far_as_the_cases_agree():
     assert shrunk_mean(same[:1])[1] == 0.0            # one case says nothing about spread
 
 
+def _similarity_part(M):
+    """The closest rotation times scale to M (what a rigid stage would have found)."""
+    U, S, Wt = np.linalg.svd(M)
+    return SimpleNamespace(s=float(S.mean()), R=U @ Wt)
+
+
 def test_an_offset_goes_back_through_the_fits_local_map(template_5k):
-    """Under a known affine fit, the scan's error maps back to exactly the template offset
-    that made it."""
+    """Under a known affine fit, the scan's error maps back to the template offset that made
+    it (to the ridge's 1 %)."""
     V, _, L = template_5k
     M = rotation_about(np.array([0.3, 1.0, 0.2]), 0.7) @ np.diag([1.1, 0.9, 1.05]) * 1000
     t = np.array([5.0, -3.0, 200.0])
 
     def warp(P):
         return P @ M.T + t
-    assert np.allclose(local_map(V, warp(V), L["heel"]), M)
+    assert np.allclose(local_map(V, warp(V), L["heel"], prior=M), M)
     delta = {n: np.array([0.004, -0.002, 0.001]) * (i + 1) for i, n in enumerate(L)}
-    fit = SimpleNamespace(landmarks={n: warp(p) for n, p in L.items()}, deformed_vertices=warp(V))
+    fit = SimpleNamespace(landmarks={n: warp(p) for n, p in L.items()}, deformed_vertices=warp(V),
+                          transform=_similarity_part(M))
     truth = {n: warp(L[n] + delta[n]) for n in L if n != "arch2"}     # one landmark not marked
     got = template_offsets(V, L, fit, truth)
     assert set(got) == set(L) - {"arch2"}
-    assert max(np.linalg.norm(got[n] - delta[n]) for n in got) < 1e-9
+    assert max(np.linalg.norm(got[n] - delta[n]) / np.linalg.norm(delta[n]) for n in got) < 0.03
+
+
+def test_a_flat_patch_has_a_map_too():
+    """On a flat patch the vertices say nothing along the normal: that direction follows the
+    rigid stage, and offsets in the plane come back."""
+    g = np.linspace(-0.02, 0.02, 21)
+    V = np.array([[x, y, 0.0] for x in g for y in g])
+    R = rotation_about(np.array([1.0, 2.0, 0.5]), 1.1)
+    M = 900 * R @ np.diag([1.1, 0.95, 1.0])
+    A = local_map(V, V @ M.T, np.zeros(3), prior=900 * R)
+    assert np.all(np.isfinite(A)) and abs(np.linalg.det(A)) > 0
+    assert np.allclose(A[:, :2], M[:, :2], rtol=0.02, atol=0.02 * 900)
+    assert np.allclose(A[:, 2], 900 * R[:, 2], atol=1e-6 * 900)
+    fit = SimpleNamespace(landmarks={"p": np.zeros(3)}, deformed_vertices=V @ M.T,
+                          transform=SimpleNamespace(s=900.0, R=R))
+    got = template_offsets(V, {"p": np.zeros(3)}, fit, {"p": M @ [0.003, -0.001, 0.0]})
+    assert np.linalg.norm(got["p"] - [0.003, -0.001, 0.0]) < 0.02 * 0.0032
 
 
 def _posed(V, k):
