@@ -24,7 +24,8 @@ from .options import Options
 
 LOCAL_POINTS = 60       # template vertices around a landmark that give the fit's local map
 REGULARISATION = 0.01   # its ridge towards the rigid stage's map (a share of the mean spread)
-FAILED_FACTOR = 3.0     # a case this many times the median case's error is a failed fit: left out
+FAILED_FACTOR = 3.0     # a case this many times the median case's error is a failed fit: left out,
+FAILED_FLOOR = 0.03     # once past this share of the template's length too (8 mm on a foot)
 # a landmark this close to the template's surface (a fraction of its size) is kept on it
 ON_SURFACE = 0.01
 
@@ -130,8 +131,9 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
                                       for n in shared])) / r.scale
     if errors:
         typical = float(np.median(list(errors.values())))
+        limit = max(FAILED_FACTOR * typical, FAILED_FLOOR * float(np.ptp(V, axis=0).max()))
         for name, e in errors.items():
-            if e > FAILED_FACTOR * typical:
+            if e > limit:
                 left_out.append((name, f"its fit failed ({e:.4g} against {typical:.4g} typical)"))
                 del per_case[name]
     if len(per_case) < 2:

@@ -115,6 +115,10 @@ def test_a_case_whose_fit_failed_is_not_learnt_from(template_5k, convention):
     cal = calibrate(V, L, [*cases, ("misfit", X, FX, wrong)], template_faces=F)
     assert [c for c, _ in cal.left_out] == ["misfit"] and "fit failed" in cal.left_out[0][1]
     assert np.linalg.norm(cal.landmarks["heel"] - other_heel) < 0.0015
+    # a worse annotation than the others is still one: 3x the typical case, but a few mm
+    sloppy = dict(truth, toe2_tip=truth["toe2_tip"] + np.array([0.0, 25.0, 0.0]))
+    cal = calibrate(V, L, [*cases, ("sloppy", X, FX, sloppy)], template_faces=F)
+    assert cal.left_out == [] and "sloppy" in cal.used
 
 
 def test_too_few_usable_cases_is_a_clear_error(template_5k, convention):
