@@ -28,7 +28,7 @@ import numpy as np
 from .core import Options, predict_landmarks
 from .core.errors import FootLandmarksError
 from .core.options import parse_option_pairs
-from .core.landmarks import landmark_error
+from .core.landmarks import landmark_error, read_landmarks
 from .progress import Progress
 from .suite import load_case, load_index, source_template
 
@@ -48,7 +48,9 @@ def parse_overrides(pairs: list[str]) -> dict:
 
 
 def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=None,
-        progress=True, memory=True):
+        progress=True, memory=True, landmarks=None):
+    """landmarks: the template's landmarks to use instead of the suite's (a calibrated set, in
+    the source templates' frame)."""
     cases = load_index(suite_dir, n_cases)
     targets = {}
     results = {}
@@ -56,6 +58,7 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
     bar = Progress(total, enabled=progress)
     for res in resolutions:
         tm, template_lm = source_template(suite_dir, res)
+        template_lm = template_lm if landmarks is None else landmarks
         for mname in methods:
             method, preset = METHODS[mname]
             opts = Options.preset(preset, seed=seed, **(overrides or {}))
@@ -127,6 +130,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override an option of ours/paper, e.g. --set graph_neighbors=10")
+    ap.add_argument("--landmarks", help="the template's landmarks from this file (JSON or CSV, the "
+                                        "suite template's frame; e.g. a calibrated set) instead "
+                                        "of the suite's")
     ap.add_argument("--json", help="write the results to this file")
     ap.add_argument("--no-memory", action="store_true", help="skip tracemalloc (slightly faster)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -137,8 +143,15 @@ def main(argv=None) -> int:
         ap.error(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
     resolutions = a.resolution or list(RESOLUTIONS)
     try:
+        landmarks = read_landmarks(a.landmarks) if a.landmarks else None
+        if landmarks is not None:
+            want = set(source_template(a.suite, resolutions[0])[1])
+            if set(landmarks) != want:
+                raise FootLandmarksError(f"{a.landmarks}: its landmarks are not the suite's (missing "
+                                         f"{sorted(want - set(landmarks))}, extra "
+                                         f"{sorted(set(landmarks) - want)})")
         results = run(a.suite, methods, resolutions, a.cases, a.seed, parse_overrides(a.set),
-                      progress=not a.quiet, memory=not a.no_memory)
+                      progress=not a.quiet, memory=not a.no_memory, landmarks=landmarks)
     except FootLandmarksError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
