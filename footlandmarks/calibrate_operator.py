@@ -10,6 +10,8 @@ from .core.calibration import calibrate
 from .operators import UserError, _template_arrays, made_by_a_prediction, selection_template
 from .props import RegistrationOptions, copy_options, to_options
 
+CALIBRATED = "footlandmarks_calibrated_from"      # on a calibrated copy: the scans it learnt from
+
 
 def scan_landmarks(scan):
     """The landmark Empties on scan that say where its landmarks are: the ones you put there
@@ -23,10 +25,12 @@ def scan_landmarks(scan):
 
 
 def annotated_scans(context, template) -> list:
-    """The selected scans (meshes, point clouds) besides the template with landmark Empties."""
+    """The selected scans (meshes, point clouds) besides the template with landmark Empties;
+    never a calibrated template (its Empties are a template's, not a scan's)."""
     return sorted((o for o in (context.selected_objects or [])
                    if convert.is_scan_type(o) and o != template and not made_by_a_prediction(o)
-                   and convert.landmark_empties(o)), key=lambda o: o.name)
+                   and CALIBRATED not in o.keys() and convert.landmark_empties(o)),
+                  key=lambda o: o.name)
 
 
 class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
@@ -105,7 +109,7 @@ def write_calibrated(context, template, cal):
     for key in [k for k in ob.keys() if k.startswith("footlandmarks")]:
         del ob[key]
     col.objects.link(ob)
-    ob["footlandmarks_calibrated_from"] = ", ".join(cal.used)
+    ob[CALIBRATED] = ", ".join(cal.used)
     old = convert.landmark_empties(template)
     size = old[0].empty_display_size if old else None
     convert.add_landmark_empties(ob, cal.landmarks, col, size=size,

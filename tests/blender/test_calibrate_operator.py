@@ -47,7 +47,8 @@ def _calibrated(tmpl):
     return ob, {e["landmark_id"]: np.array(e.matrix_world.translation[:]) for e in ob.children}
 
 
-def test_calibrate_from_your_own_landmarks_on_the_scans(scene):
+def test_calibrate_from_your_own_landmarks_on_the_scans(scene, addon):
+    import sys
     tmpl, scans, other_heel = scene
     for scan, truth in scans:
         annotate(scan, truth)
@@ -69,6 +70,10 @@ def test_calibrate_from_your_own_landmarks_on_the_scans(scene):
     assert abs(moved["heel"] - 0.007) < 0.0015 and max(v for n, v in moved.items() if n != "heel") < 0.0008
     assert [mesh_bytes(o) for o in (tmpl, *(s for s, _ in scans))] == before
     assert sorted(c.name for c in tmpl.children) == tmpl_children
+    # selected again beside the scans, the copy is no annotated scan
+    ob.select_set(True)
+    annotated_scans = sys.modules[addon + ".calibrate_operator"].annotated_scans
+    assert [o.name for o in annotated_scans(bpy.context, tmpl)] == ["scan_0", "scan_1", "scan_2"]
     # the copy is a template like any: predict with it
     scan = scans[1][0]
     assert bpy.ops.footlandmarks.predict(template=ob.name, target=scan.name,
