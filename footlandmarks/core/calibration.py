@@ -18,7 +18,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .api import Result, predict_landmarks
-from .errors import InputError
+from . import validate
+from .errors import FootLandmarksError, InputError
 from .geometry import closest_points_on_mesh
 from .options import Options
 
@@ -111,9 +112,10 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
     progress(i, n, name) is called before each. Raises InputError with fewer than two usable
     cases or when no case names any of the template's landmarks.
     """
-    V = np.asarray(template_vertices, dtype=np.float64)
-    L = {n: np.asarray(p, dtype=np.float64) for n, p in template_landmarks.items()}
-    cases = list(cases)
+    V = validate.points(template_vertices, "template")
+    names, C = validate.landmarks(template_landmarks)
+    L = {n: C[i] for i, n in enumerate(names)}
+    cases = [(name, X, FX, _truth(truth, name)) for name, X, FX, truth in cases]
     tree = cKDTree(V)
     per_case, errors, results, left_out = {}, {}, {}, []
     for i, (name, X, FX, truth) in enumerate(cases):
@@ -123,8 +125,12 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
         if not shared:
             left_out.append((name, "names none of the template's landmarks"))
             continue
-        r = predict_landmarks(V, L, X, template_faces=template_faces, target_faces=FX,
-                              options=options)
+        try:
+            r = predict_landmarks(V, L, X, template_faces=template_faces, target_faces=FX,
+                                  options=options)
+        except FootLandmarksError as e:          # this scan cannot be registered: say why
+            left_out.append((name, str(e)))
+            continue
         results[name] = r
         per_case[name] = template_offsets(V, L, r, truth, tree)
         errors[name] = float(np.mean([np.linalg.norm(np.asarray(truth[n]) - r.landmarks[n])
@@ -161,6 +167,14 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
                        case_errors=errors,
                        estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
                        used=list(per_case), left_out=left_out, results=results)
+
+
+def _truth(truth, case) -> dict:
+    """A case's landmarks as {name: float64 xyz}; LandmarkError naming the case if malformed."""
+    if truth is None or len(truth) == 0:
+        return {}                          # left out below: it names none of the landmarks
+    names, C = validate.landmarks(truth, what=f"the landmarks of '{case}'")
+    return {n: C[i] for i, n in enumerate(names)}
 
 
 def _left_out_in_turn(V, L, per_case, results, cases, tree) -> dict:

@@ -121,12 +121,32 @@ def test_a_case_whose_fit_failed_is_not_learnt_from(template_5k, convention):
     assert cal.left_out == [] and "sloppy" in cal.used
 
 
+def test_a_scan_it_cannot_register_is_left_out_with_the_reason(template_5k, convention):
+    V, F, L = template_5k
+    _, cases = convention
+    tiny = ("three_points", np.eye(3), None, cases[0][3])
+    cal = calibrate(V, L, [*cases, tiny], template_faces=F)
+    assert [c for c, _ in cal.left_out] == ["three_points"] and "point" in cal.left_out[0][1]
+    assert cal.used == ["scan_0", "scan_1", "scan_2"]
+
+
+def test_malformed_annotations_name_their_scan(template_5k, convention):
+    from footlandmarks.core.errors import LandmarkError
+    V, F, L = template_5k
+    _, cases = convention
+    name, X, FX, truth = cases[1]
+    bad = dict(truth, heel=[np.nan, 0.0, 0.0])
+    with pytest.raises(LandmarkError, match="scan_1"):
+        calibrate(V, L, [cases[0], (name, X, FX, bad)], template_faces=F)
+
+
 def test_too_few_usable_cases_is_a_clear_error(template_5k, convention):
     V, F, L = template_5k
     _, cases = convention
     with pytest.raises(InputError, match="at least two annotated scans"):
         calibrate(V, L, cases[:1], template_faces=F)
-    unnamed = [(c, X, FX, {"somewhere": p["heel"]}) for c, X, FX, p in cases]
+    unnamed = [(c, X, FX, {"somewhere": p["heel"]}) for c, X, FX, p in cases[:2]] + [
+        ("blank", cases[2][1], cases[2][2], {})]
     with pytest.raises(InputError, match="names none of the template's landmarks"):
         calibrate(V, L, unnamed, template_faces=F)
 
