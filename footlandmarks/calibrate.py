@@ -68,8 +68,12 @@ def run_calibration(template_path: str, landmark_path: str, scan_dir: str, out_p
         raise BatchError(f"{scan_dir}: calibration needs at least two scans with their landmarks "
                          f"({' or '.join('<scan>' + s for s in ANNOTATION_SUFFIXES)} beside each)")
 
-    def progress(i, n, name):
-        print(f"[{i + 1}/{n}] {name}", file=out, flush=True)
+    names = [c[0] for c in cases]
+
+    def progress(fraction, stage):
+        if stage.endswith(": starting"):                     # a scan begins
+            name = stage[:-len(": starting")]
+            print(f"[{names.index(name) + 1}/{len(names)}] {name}", file=out, flush=True)
 
     cal = calibrate(template.vertices, landmarks, cases, template_faces=template.faces,
                     options=options, progress=progress)

@@ -1,13 +1,17 @@
 """Calibrate Template: the template's landmarks moved to where the landmarks on scans you
 checked say they are (core/calibration.py), as a calibrated copy of the template."""
 
+import sys
+
 import bpy
 from bpy.props import StringProperty
 
 from . import convert
+from .background import Job
 from .core import FootLandmarksError
 from .core.calibration import calibrate
-from .operators import UserError, _template_arrays, made_by_a_prediction, selection_template
+from .operators import (NAVIGATION, UserError, _template_arrays, made_by_a_prediction,
+                        redraw_sidebars, running_job, selection_template, set_running)
 from .props import RegistrationOptions, copy_options, to_options
 
 CALIBRATED = "footlandmarks_calibrated_from"      # on a calibrated copy: the scans it learnt from
@@ -46,42 +50,116 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
                              description="Template object name (default: the panel's, or the "
                                          "active mesh with landmarks)")
 
+    def _inputs(self, context):
+        """(template, its arrays, the cases) read from the scene; UserError for what is missing."""
+        template = selection_template(context, self.template)
+        scans = annotated_scans(context, template)
+        if len(scans) < 2:
+            raise UserError("select at least two scans with landmarks on them besides the "
+                            "template: your own (Add at Cursor, Import) or predictions you "
+                            "corrected")
+        depsgraph = context.evaluated_depsgraph_get()
+        t = _template_arrays(template, depsgraph)
+        cases = []
+        for scan in scans:
+            X, FX = convert.world_mesh(scan, depsgraph)
+            if len(X) == 0:
+                raise UserError(f"the scan '{scan.name}' is empty")
+            cases.append((scan.name, X, FX, convert.read_landmarks(scan, scan_landmarks(scan))))
+        self.template = template.name
+        return template, t, cases
+
     def invoke(self, context, event):
+        """From the panel's button: on a worker thread, the window live, Esc cancels (as
+        Predict); without a window as execute()."""
         settings = getattr(context.scene, "footlandmarks", None)
         if settings is not None:
             copy_options(settings, self)          # the settings its predictions will use
-        return self.execute(context)
+        if context.window is None or bpy.app.background or running_job()[0] is not None:
+            return self.execute(context)
+        try:
+            _, t, cases = self._inputs(context)
+        except UserError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        options = to_options(self)
+        self._job = Job(lambda progress: calibrate(t.vertices, t.landmarks, cases,
+                                                   template_faces=t.faces, options=options,
+                                                   progress=progress),
+                        stage="starting", name="footlandmarks calibration")
+        set_running(self._job, "calibrating")
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        self._show_progress(context)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            job.cancel()
+            self._stop(context)
+            self.report({'INFO'}, "Calibration cancelled; nothing was changed")
+            return {'CANCELLED'}
+        if event.type == 'TIMER' and job.done:
+            self._stop(context)
+            if job.error is not None:
+                if not isinstance(job.error, FootLandmarksError):
+                    print(job.details, file=sys.stderr)
+                self.report({'ERROR'}, str(job.error) if isinstance(job.error, FootLandmarksError)
+                            else f"footlandmarks stopped on an internal error "
+                                 f"({type(job.error).__name__}: {job.error}); the traceback is in "
+                                 "the system console")
+                return {'CANCELLED'}
+            template = bpy.data.objects.get(self.template)
+            if template is None:
+                self.report({'ERROR'}, f"'{self.template}' went while it was calibrated")
+                return {'CANCELLED'}
+            return self._finish(context, template, job.value)
+        if event.type == 'TIMER':
+            self._show_progress(context)
+        if event.type.startswith("TIMER") or event.type in NAVIGATION or event.value == 'NOTHING':
+            return {'PASS_THROUGH'}
+        return {'RUNNING_MODAL'}         # edits wait: they would change what is calibrated
+
+    def cancel(self, context):
+        """Blender ends the operator itself (a file loaded, the window closed)."""
+        self._job.cancel()
+        self._stop(context)
+
+    def _show_progress(self, context):
+        job = self._job
+        if context.workspace is not None:
+            context.workspace.status_text_set(
+                f"Calibrating '{self.template}': {job.stage} {100 * job.fraction:.0f} %   "
+                "(Esc: cancel)")
+        redraw_sidebars(context.window)
+
+    def _stop(self, context):
+        set_running(None, "")
+        context.window_manager.event_timer_remove(self._timer)
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        redraw_sidebars(context.window)
 
     def execute(self, context):
+        """Scripts, background mode: at once."""
         wm = context.window_manager
         try:
-            template = selection_template(context, self.template)
-            scans = annotated_scans(context, template)
-            if len(scans) < 2:
-                raise UserError("select at least two scans with landmarks on them besides the "
-                                "template: your own (Add at Cursor, Import) or predictions you "
-                                "corrected")
-            depsgraph = context.evaluated_depsgraph_get()
-            t = _template_arrays(template, depsgraph)
-            cases = []
-            for scan in scans:
-                X, FX = convert.world_mesh(scan, depsgraph)
-                if len(X) == 0:
-                    raise UserError(f"the scan '{scan.name}' is empty")
-                cases.append((scan.name, X, FX, convert.read_landmarks(scan, scan_landmarks(scan))))
+            template, t, cases = self._inputs(context)
             wm.progress_begin(0, len(cases))
             try:
                 cal = calibrate(t.vertices, t.landmarks, cases, template_faces=t.faces,
                                 options=to_options(self),
-                                progress=lambda i, n, name: wm.progress_update(i))
+                                progress=lambda f, stage: wm.progress_update(f * len(cases)))
             finally:
                 wm.progress_end()
-        except UserError as e:
+        except (UserError, FootLandmarksError) as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
-        except FootLandmarksError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
+        return self._finish(context, template, cal)
+
+    def _finish(self, context, template, cal):
         made = write_calibrated(context, template, cal)
         for name, why in cal.left_out:
             self.report({'WARNING'}, f"'{name}' was not learnt from: {why}")

@@ -449,7 +449,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
             return self._end(context)
         if event.type == 'TIMER':
             self._show_progress(context)
-        if event.type.startswith("TIMER") or event.type in _NAVIGATION or event.value == 'NOTHING':
+        if event.type.startswith("TIMER") or event.type in NAVIGATION or event.value == 'NOTHING':
             return {'PASS_THROUGH'}
         # clicks and keys (Ctrl+Z, delete, another Predict) wait until the prediction is in:
         # they would change the scene it is being computed for
@@ -496,7 +496,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                 f"{job.stage} {100 * job.fraction:.0f} %   (Esc: cancel)")
         if context.workspace is not None:
             context.workspace.status_text_set(text)
-        _redraw_sidebars(context.window)               # the panel's progress bar
+        redraw_sidebars(context.window)               # the panel's progress bar
 
     def _stop(self, context):
         _running.update(job=None, label="")
@@ -504,7 +504,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         # from cancel() (a file being loaded) the window or workspace may be gone already
         if context.workspace is not None:
             context.workspace.status_text_set(None)
-        _redraw_sidebars(context.window)
+        redraw_sidebars(context.window)
 
     # ------------------------------------------------------------------ at once
 
@@ -570,7 +570,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
                               f"landmark {convert.length_text(context.scene, worst)} from the scan")
 
 
-def _redraw_sidebars(window):
+def redraw_sidebars(window):
     """Redraw the 3D views' sidebars only (the progress bar), not the whole views: drawing
     takes CPU from the registration's thread."""
     for area in (window.screen.areas if window is not None else ()):
@@ -581,10 +581,10 @@ def _redraw_sidebars(window):
 
 
 # what a running prediction lets through to the window: looking around, never editing
-_NAVIGATION = {'MOUSEMOVE', 'INBETWEEN_MOUSEMOVE', 'MIDDLEMOUSE', 'WHEELUPMOUSE', 'WHEELDOWNMOUSE',
-               'WHEELINMOUSE', 'WHEELOUTMOUSE', 'TRACKPADPAN', 'TRACKPADZOOM', 'MOUSEROTATE',
-               'MOUSESMARTZOOM', 'NDOF_MOTION', 'WINDOW_DEACTIVATE'}
-_NAVIGATION |= {f"NUMPAD_{k}" for k in (*"0123456789", "PERIOD", "PLUS", "MINUS", "SLASH", "ASTERIX")}
+NAVIGATION = {'MOUSEMOVE', 'INBETWEEN_MOUSEMOVE', 'MIDDLEMOUSE', 'WHEELUPMOUSE', 'WHEELDOWNMOUSE',
+              'WHEELINMOUSE', 'WHEELOUTMOUSE', 'TRACKPADPAN', 'TRACKPADZOOM', 'MOUSEROTATE',
+              'MOUSESMARTZOOM', 'NDOF_MOTION', 'WINDOW_DEACTIVATE'}
+NAVIGATION |= {f"NUMPAD_{k}" for k in (*"0123456789", "PERIOD", "PLUS", "MINUS", "SLASH", "ASTERIX")}
 
 # the prediction running in the window, for the panel (one at a time: the modal operator
 # holds the window's input until it ends)
@@ -594,6 +594,11 @@ _running = {"job": None, "label": ""}
 def running_job():
     """(job, "scan i of n" or "") of the prediction running in the window, or (None, "")."""
     return _running["job"], _running["label"]
+
+
+def set_running(job, label: str) -> None:
+    """What runs in the window now (a calibration too), for the panel; None when nothing."""
+    _running.update(job=job, label=label)
 
 
 class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):

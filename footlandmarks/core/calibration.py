@@ -108,9 +108,10 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
     """Calibrate template_landmarks from annotated scans.
 
     cases: (name, scan points, scan faces or None, {landmark: position}) per scan, in the
-    scan's own units and frame. Each scan is registered with options (the defaults if None);
-    progress(i, n, name) is called before each. Raises InputError with fewer than two usable
-    cases or when no case names any of the template's landmarks.
+    scan's own units and frame. Each scan is registered with options (the defaults if None).
+    progress: optional callable(fraction in [0, 1], stage), as predict_landmarks takes it, with
+    the stage "<case>: <its registration's stage>"; an exception it raises (a cancel) ends the
+    calibration there. Raises InputError with fewer than two usable cases.
     """
     V = validate.points(template_vertices, "template")
     names, C = validate.landmarks(template_landmarks)
@@ -119,15 +120,16 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
     tree = cKDTree(V)
     per_case, errors, results, left_out = {}, {}, {}, []
     for i, (name, X, FX, truth) in enumerate(cases):
+        report = None if progress is None else _within(progress, i, len(cases), name)
         if progress is not None:
-            progress(i, len(cases), name)
+            progress(i / len(cases), f"{name}: starting")
         shared = [n for n in L if n in truth]
         if not shared:
             left_out.append((name, "names none of the template's landmarks"))
             continue
         try:
             r = predict_landmarks(V, L, X, template_faces=template_faces, target_faces=FX,
-                                  options=options)
+                                  options=options, progress=report)
         except FootLandmarksError as e:          # this scan cannot be registered: say why
             left_out.append((name, str(e)))
             continue
@@ -167,6 +169,13 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
                        case_errors=errors,
                        estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
                        used=list(per_case), left_out=left_out, results=results)
+
+
+def _within(progress, i, n, name):
+    """The progress of case i of n's registration, as the calibration's."""
+    def report(fraction, stage):
+        progress((i + fraction) / n, f"{name}: {stage}")
+    return report
 
 
 def _truth(truth, case) -> dict:

@@ -211,6 +211,23 @@ def test_predict_on_selected_scans_runs_each_and_esc_keeps_the_ones_done(session
     assert report["landmarks_after_second_esc"][second] == got[second]
 
 
+def test_calibrate_template_runs_in_the_window_and_esc_stops_it(session):
+    """Calibrate Template pressed with the two predicted scans selected: on the worker (the
+    panel shows it, the window draws), then a calibrated copy in its own collection; pressed
+    again and Esc: nothing more is made."""
+    _, report, _, _ = session
+    assert report["calibrate"] == ["RUNNING_MODAL"] and report["calibrate_running_after_press"]
+    assert report["calibrate_label"] == "calibrating"
+    made = report["calibrated"]
+    template = report["template"]
+    assert made is not None and f"{template}_calibrated" in made
+    assert len(made) == 1 + report["template_empties_after_add"], made    # the copy and its Empties
+    assert report["draws_after_calibrate"]["FOOTLM_PT_main"] > report["draws_before_calibrate"]["FOOTLM_PT_main"]
+    assert report["calibrate_again"] == ["RUNNING_MODAL"] and report["calibrate_again_running"]
+    assert not report["running_after_calibrate_esc"]
+    assert report["calibrated_collections_after_esc"] == [f"Calibrated {template}"]
+
+
 def test_a_new_file_while_predict_runs_ends_it_cleanly(session):
     _, report, _, _ = session
     assert report["predict_before_new_file"] == ["RUNNING_MODAL"] and report["running_before_new_file"]

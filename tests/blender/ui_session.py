@@ -488,6 +488,54 @@ def step_after_esc_on_the_second_scan():
     report["landmarks_after_second_esc"] = {n: landmarks_made(n) for n in (report["scan"], report["scan2"])}
 
 
+def press_calibrate():
+    """The panel's Calibrate Template button, invoked from the sidebar region."""
+    win, area, region = view3d()
+    with bpy.context.temp_override(window=win, area=area, region=region):
+        return sorted(bpy.ops.footlandmarks.calibrate_template('INVOKE_DEFAULT', True))
+
+
+def calibrated_objects():
+    col = bpy.data.collections.get(f"Calibrated {report['template']}")
+    return None if col is None else sorted(o.name for o in col.objects)
+
+
+def step_calibrate():
+    """Calibrate Template on the two scans (their predictions as they are) from the button: on
+    the worker thread, the window live; the panel offers it for the two selected scans."""
+    names = (report["template"], report["scan"], report["scan2"])
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o.name in names)
+    bpy.context.view_layer.objects.active = bpy.data.objects[report["template"]]
+    report["draws_before_calibrate"] = dict(report["draws"])
+    report["calibrate"] = press_calibrate()
+    report["calibrate_running_after_press"] = running()
+    report["calibrate_label"] = sys.modules[MOD + ".operators"].running_job()[1]
+    return 0.25
+
+
+def step_after_calibrate():
+    report["calibrated"] = calibrated_objects()
+    report["draws_after_calibrate"] = dict(report["draws"])
+
+
+def step_calibrate_then_esc():
+    report["calibrate_again"] = press_calibrate()
+    report["calibrate_again_running"] = running()
+    return 0.3
+
+
+def step_esc_calibration():
+    key('ESC')
+    return 2.0
+
+
+def step_after_esc_calibration():
+    report["running_after_calibrate_esc"] = running()
+    report["calibrated_collections_after_esc"] = sorted(
+        c.name for c in bpy.data.collections if c.name.startswith("Calibrated "))
+
+
 def step_open_another_file_while_predicting():
     """File > New while a prediction runs: Blender ends the operator itself (its cancel());
     nothing may be left running or arrive in the new file."""
@@ -529,6 +577,8 @@ STEPS = [step_import, step_open_foot_tab, step_pick_objects, step_before_predict
          step_after_redo_selected, step_predict_selected_then_esc,
          wait_until("second_scan", second_scan_started, every=0.05), step_esc_on_the_second_scan,
          step_after_esc_on_the_second_scan,
+         step_calibrate, wait_until("calibrate", lambda: not running()), step_after_calibrate,
+         step_calibrate_then_esc, step_esc_calibration, step_after_esc_calibration,
          step_open_another_file_while_predicting, step_new_file, step_after_new_file]
 
 

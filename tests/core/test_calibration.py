@@ -181,3 +181,22 @@ def test_the_command_writes_a_landmark_file_the_template_takes(tmp_path, templat
     os.remove(scans / "scan_2.json")
     assert main(args) == 2
     assert "at least two scans with their landmarks" in capsys.readouterr().err
+
+
+def test_progress_is_reported_per_scan_and_a_raise_in_it_stops(template_5k, convention):
+    V, F, L = template_5k
+    _, cases = convention
+    seen = []
+    calibrate(V, L, cases[:2], template_faces=F, progress=lambda f, st: seen.append((f, st)))
+    fr = [f for f, _ in seen]
+    assert fr == sorted(fr) and 0 <= fr[0] and fr[-1] <= 1 and fr[-1] > 0.9
+    assert seen[0][1] == "scan_0: starting" and any(st.startswith("scan_1: ") for _, st in seen)
+
+    class Stop(Exception):
+        pass
+
+    def stop(f, stage):
+        if f > 0.5:
+            raise Stop()
+    with pytest.raises(Stop):
+        calibrate(V, L, cases[:2], template_faces=F, progress=stop)
