@@ -12,7 +12,7 @@ from .core import FootLandmarksError
 from .core.calibration import calibrate
 from .operators import (NAVIGATION, UserError, _template_arrays, made_by_a_prediction,
                         redraw_sidebars, running_job, selection_template, set_running)
-from .props import RegistrationOptions, copy_options, to_options
+from .props import RegistrationOptions, copy_options, draw_options, to_options
 
 CALIBRATED = "footlandmarks_calibrated_from"      # on a calibrated copy: the scans it learnt from
 
@@ -49,6 +49,14 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
     template: StringProperty(name="Template", default="", options={'SKIP_SAVE'},
                              description="Template object name (default: the panel's, or the "
                                          "active mesh with landmarks)")
+
+    def draw(self, context):
+        """Adjust Last Operation: the template and the panel's options, as Predict shows them."""
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop_search(self, "template", bpy.data, "objects")
+        draw_options(layout, self)
 
     def _inputs(self, context):
         """(template, its arrays, the cases) read from the scene; UserError for what is missing."""

@@ -106,3 +106,24 @@ def test_too_few_annotated_scans_is_a_clear_error(scene):
     with pytest.raises(RuntimeError, match="at least two scans with landmarks"):
         bpy.ops.footlandmarks.calibrate_template(template=tmpl.name)
     assert len(bpy.data.objects) == n
+
+
+def test_adjust_last_operation_draws_the_panels_options():
+    """The redo panel's draw(): the template picker and the method's options (the recorder
+    checks that each drawn property exists)."""
+    layout = _Recorder()
+    stand = _Stand(bpy.context.scene.footlandmarks, layout)
+    bpy.types.FOOTLANDMARKS_OT_calibrate_template.draw(stand, bpy.context)
+    names = [c[1][1] for c in layout.calls if c[0] in ("prop", "prop_search")]
+    assert names[0] == "template" and "preset" in names and "side" in names
+
+
+class _Stand:
+    """The operator as draw() sees it: the scene settings carry the same options (and a
+    template) as the operator does; layout records."""
+
+    def __init__(self, settings, layout):
+        self._settings, self.layout = settings, layout
+
+    def __getattr__(self, name):
+        return getattr(self._settings, name)
