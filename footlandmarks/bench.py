@@ -58,7 +58,13 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
     bar = Progress(total, enabled=progress)
     for res in resolutions:
         tm, template_lm = source_template(suite_dir, res)
-        template_lm = template_lm if landmarks is None else landmarks
+        if landmarks is not None:
+            if set(landmarks) != set(template_lm):
+                raise FootLandmarksError(
+                    f"the landmarks given (--landmarks) are not the suite's (missing "
+                    f"{sorted(set(template_lm) - set(landmarks))}, extra "
+                    f"{sorted(set(landmarks) - set(template_lm))})")
+            template_lm = landmarks
         for mname in methods:
             method, preset = METHODS[mname]
             opts = Options.preset(preset, seed=seed, **(overrides or {}))
@@ -144,12 +150,6 @@ def main(argv=None) -> int:
     resolutions = a.resolution or list(RESOLUTIONS)
     try:
         landmarks = read_landmarks(a.landmarks) if a.landmarks else None
-        if landmarks is not None:
-            want = set(source_template(a.suite, resolutions[0])[1])
-            if set(landmarks) != want:
-                raise FootLandmarksError(f"{a.landmarks}: its landmarks are not the suite's (missing "
-                                         f"{sorted(want - set(landmarks))}, extra "
-                                         f"{sorted(set(landmarks) - want)})")
         results = run(a.suite, methods, resolutions, a.cases, a.seed, parse_overrides(a.set),
                       progress=not a.quiet, memory=not a.no_memory, landmarks=landmarks)
     except FootLandmarksError as e:

@@ -1,8 +1,6 @@
 """Calibrate Template: the template's landmarks moved to where the landmarks on scans you
 checked say they are (core/calibration.py), as a calibrated copy of the template."""
 
-import sys
-
 import bpy
 from bpy.props import StringProperty
 
@@ -10,8 +8,9 @@ from . import convert
 from .background import Job
 from .core import FootLandmarksError
 from .core.calibration import calibrate
-from .operators import (NAVIGATION, UserError, _template_arrays, made_by_a_prediction,
-                        redraw_sidebars, running_job, selection_template, set_running)
+from .operators import (NAVIGATION, UserError, _template_arrays, failure_text,
+                        made_by_a_prediction, redraw_sidebars, running_job, scan_arrays,
+                        selection_template, set_running, stop_in_window)
 from .props import RegistrationOptions, copy_options, draw_options, to_options
 
 CALIBRATED = "footlandmarks_calibrated_from"      # on a calibrated copy: the scans it learnt from
@@ -70,10 +69,8 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
         t = _template_arrays(template, depsgraph)
         cases = []
         for scan in scans:
-            X, FX = convert.world_mesh(scan, depsgraph)
-            if len(X) == 0:
-                raise UserError(f"the scan '{scan.name}' is empty")
-            cases.append((scan.name, X, FX, convert.read_landmarks(scan, scan_landmarks(scan))))
+            cases.append((scan.name, *scan_arrays(scan, depsgraph),
+                          convert.read_landmarks(scan, scan_landmarks(scan))))
         self.template = template.name
         return template, t, cases
 
@@ -112,12 +109,7 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
         if event.type == 'TIMER' and job.done:
             self._stop(context)
             if job.error is not None:
-                if not isinstance(job.error, FootLandmarksError):
-                    print(job.details, file=sys.stderr)
-                self.report({'ERROR'}, str(job.error) if isinstance(job.error, FootLandmarksError)
-                            else f"footlandmarks stopped on an internal error "
-                                 f"({type(job.error).__name__}: {job.error}); the traceback is in "
-                                 "the system console")
+                self.report({'ERROR'}, failure_text(job))
                 return {'CANCELLED'}
             template = bpy.data.objects.get(self.template)
             if template is None:
@@ -144,11 +136,7 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
         redraw_sidebars(context.window)
 
     def _stop(self, context):
-        set_running(None, "")
-        context.window_manager.event_timer_remove(self._timer)
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        redraw_sidebars(context.window)
+        stop_in_window(context, self._timer)
 
     def execute(self, context):
         """Scripts, background mode: at once."""

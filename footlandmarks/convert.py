@@ -56,8 +56,6 @@ def world_mesh(obj, depsgraph=None) -> tuple[np.ndarray, np.ndarray | None]:
     tris = np.empty(0, dtype=np.int32)
     if obj.type == 'POINTCLOUD':
         co = _positions(ob_eval.data)
-        if not len(co):
-            co = _evaluated_points(ob_eval)
     else:
         me = ob_eval.to_mesh()
         try:
@@ -68,8 +66,8 @@ def world_mesh(obj, depsgraph=None) -> tuple[np.ndarray, np.ndarray | None]:
                 me.loop_triangles.foreach_get("vertices", tris)
         finally:
             ob_eval.to_mesh_clear()
-        if not len(co):
-            co = _evaluated_points(ob_eval)
+    if not len(co):                        # nothing as itself: the points its modifiers make
+        co = _evaluated_points(ob_eval)
     M = np.array(ob_eval.matrix_world, dtype=np.float64)
     V = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T + M[:3, 3]
     F = tris.reshape(-1, 3).astype(np.int64) if len(tris) else None

@@ -114,6 +114,11 @@ def gather_inputs(context, template, target, extra_templates=()) -> Inputs:
     without landmarks."""
     depsgraph = context.evaluated_depsgraph_get()
     templates = [_template_arrays(t, depsgraph) for t in (template, *extra_templates)]
+    return Inputs(templates, *scan_arrays(target, depsgraph))
+
+
+def scan_arrays(target, depsgraph):
+    """A scan's world-space (points, triangles or None); UserError when it has no points."""
     X, FX = convert.world_mesh(target, depsgraph)
     if len(X) == 0 and target.type == 'MESH' and len(target.data.vertices):
         # modifiers that delete everything, or make points where this Blender cannot read them
@@ -123,7 +128,7 @@ def gather_inputs(context, template, target, extra_templates=()) -> Inputs:
         raise UserError(f"the point cloud '{target.name}' is empty: it has no points"
                         if target.type == 'POINTCLOUD' else
                         f"the mesh '{target.name}' is empty: it has no vertices")
-    return Inputs(templates, X, FX)
+    return X, FX
 
 
 def compute_prediction(inputs: Inputs, options, progress=None, combine: str = "best",
@@ -464,14 +469,8 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
     def _take(self, context, job):
         """Write a finished scan's result (main thread), or note why it has none."""
         name = self._current
-        if isinstance(job.error, UserError):
-            self._failed.append((name, str(job.error)))
-            return
         if job.error is not None:
-            print(job.details, file=sys.stderr)
-            self._failed.append((name, f"footlandmarks stopped on an internal error "
-                                       f"({type(job.error).__name__}: {job.error}); the traceback is "
-                                       "in the system console"))
+            self._failed.append((name, failure_text(job)))
             return
         target = bpy.data.objects.get(name)
         if not convert.is_scan_type(target):
@@ -499,12 +498,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         redraw_sidebars(context.window)               # the panel's progress bar
 
     def _stop(self, context):
-        _running.update(job=None, label="")
-        context.window_manager.event_timer_remove(self._timer)
-        # from cancel() (a file being loaded) the window or workspace may be gone already
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        redraw_sidebars(context.window)
+        stop_in_window(context, self._timer)
 
     # ------------------------------------------------------------------ at once
 
@@ -599,6 +593,26 @@ def running_job():
 def set_running(job, label: str) -> None:
     """What runs in the window now (a calibration too), for the panel; None when nothing."""
     _running.update(job=job, label=label)
+
+
+def stop_in_window(context, timer) -> None:
+    """A window job has ended: nothing runs, its timer and status text go, the panel redraws."""
+    set_running(None, "")
+    context.window_manager.event_timer_remove(timer)
+    # from cancel() (a file being loaded) the window or workspace may be gone already
+    if context.workspace is not None:
+        context.workspace.status_text_set(None)
+    redraw_sidebars(context.window)
+
+
+def failure_text(job) -> str:
+    """What to tell the user of a failed window job: the message of an error they can act on
+    (UserError, FootLandmarksError), else that it was internal (the traceback to the console)."""
+    if isinstance(job.error, (UserError, FootLandmarksError)):
+        return str(job.error)
+    print(job.details, file=sys.stderr)
+    return (f"footlandmarks stopped on an internal error ({type(job.error).__name__}: "
+            f"{job.error}); the traceback is in the system console")
 
 
 class FOOTLM_OT_import_landmarks(bpy.types.Operator, ImportHelper):

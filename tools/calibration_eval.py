@@ -19,8 +19,7 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from footlandmarks.core import Options, predict_landmarks  # noqa: E402
-from footlandmarks.core.calibration import calibrate, shrunk_mean, template_offsets  # noqa: E402
-from footlandmarks.core.geometry import closest_points_on_mesh  # noqa: E402
+from footlandmarks.core.calibration import calibrate, calibrated_landmarks  # noqa: E402
 from footlandmarks.suite import iter_cases, source_template  # noqa: E402
 
 
@@ -44,25 +43,21 @@ def main():
     sizes = sorted(int(s) for s in a.sizes.split(","))
     mesh, L = source_template(a.test_suite, "5k")
     V, F = mesh.vertices, mesh.faces
-    names, tree = list(L), cKDTree(V)
+    tree = cKDTree(V)
     cal_cases = [(c, m.vertices, m.faces, t["landmarks"]) for c, m, t, _ in
                  iter_cases(a.cal_suite, sizes[-1])]
     cal = calibrate(V, L, cal_cases, template_faces=F, options=Options(seed=a.seed))
     print(f"calibration cases: {len(cal.used)} used, left out {cal.left_out or 'none'}")
-    truth = {c: t for c, _, _, t in cal_cases}
-    per_case = {c: template_offsets(V, L, cal.results[c], truth[c], tree) for c in cal.used}
     tests = list(iter_cases(a.test_suite))
     base = suite_errors(V, F, L, tests, a.seed)
     print(f"{'template':<26} {'mean':>6} {'median':>7}  (mm, {len(tests)} cases, seed {a.seed})")
     print(f"{'as annotated':<26} {base.mean():>6.2f} {np.median(base):>7.2f}", flush=True)
     for n in sizes:
         first = {c for c, _, _, _ in cal_cases[:n]}
-        ids = [c for c in cal.used if c in first]
-        P = np.array([L[k] + shrunk_mean(np.array([per_case[c][k] for c in ids]))[0]
-                      for k in names])
-        P, _ = closest_points_on_mesh(V, F, P, tree)
-        e = suite_errors(V, F, {k: P[i] for i, k in enumerate(names)}, tests, a.seed)
-        print(f"{f'calibrated on {len(ids)} cases':<26} {e.mean():>6.2f} {np.median(e):>7.2f}",
+        some = {c: o for c, o in cal.case_offsets.items() if c in first}
+        landmarks = calibrated_landmarks(V, L, some, F, tree)[0]
+        e = suite_errors(V, F, landmarks, tests, a.seed)
+        print(f"{f'calibrated on {len(some)} cases':<26} {e.mean():>6.2f} {np.median(e):>7.2f}",
               flush=True)
 
 

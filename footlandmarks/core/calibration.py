@@ -38,8 +38,8 @@ class Calibration:
 
     landmarks: dict                     # the calibrated template landmarks
     moved: dict                         # name -> how far the landmark moved on the template
-    offsets: dict                       # name -> (n, 3) each used case's offset, template frame
     shrink: dict                        # name -> the share of the mean offset applied (0..1)
+    case_offsets: dict                  # used case -> {name: its offset, template frame}
     case_errors: dict                   # case -> mean landmark error before
     # case -> the same with the others' calibration (each case left out in turn; through the
     # fit's local maps, no new registration)
@@ -47,6 +47,11 @@ class Calibration:
     used: list = field(default_factory=list)       # the cases learnt from
     left_out: list = field(default_factory=list)   # (case, why) of cases not learnt from
     results: dict = field(default_factory=dict)    # case -> the registration's Result
+
+    @property
+    def offsets(self) -> dict:
+        """name -> (n, 3) the used cases' offsets of that landmark."""
+        return offsets_by_landmark(self.landmarks, self.case_offsets)
 
 
 def local_map(template_vertices: np.ndarray, deformed_vertices: np.ndarray, point: np.ndarray,
@@ -148,27 +153,41 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
         raise InputError(f"calibration needs at least two annotated scans whose fits worked; "
                          f"{len(per_case)} of {len(cases)} were usable"
                          + "".join(f"; {c}: {why}" for c, why in left_out))
-    offsets = {n: np.array([o[n] for o in per_case.values() if n in o]).reshape(-1, 3) for n in L}
-    moved, shrink, new = {}, {}, {}
-    for n, O in offsets.items():
+    new, moved, shrink = calibrated_landmarks(V, L, per_case, template_faces, tree)
+    return Calibration(landmarks=new, moved=moved, shrink=shrink, case_offsets=per_case,
+                       case_errors=errors,
+                       estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
+                       used=list(per_case), left_out=left_out, results=results)
+
+
+def offsets_by_landmark(names, case_offsets: dict) -> dict:
+    """name -> (n, 3) array of the offsets the cases have for it (case_offsets: case -> {name:
+    offset})."""
+    return {n: np.array([o[n] for o in case_offsets.values() if n in o]).reshape(-1, 3)
+            for n in names}
+
+
+def calibrated_landmarks(template_vertices, template_landmarks: dict, case_offsets: dict,
+                         template_faces=None, tree: cKDTree | None = None):
+    """(landmarks, moved, shares) from the cases' offsets: each landmark moved by their shrunk
+    mean (shrunk_mean), then back onto the template's surface where it was annotated on it."""
+    V, L = template_vertices, template_landmarks
+    tree = tree or cKDTree(V)
+    new, shrink = {}, {}
+    for n, O in offsets_by_landmark(L, case_offsets).items():
         shift, shrink[n] = shrunk_mean(O)
         new[n] = L[n] + shift
     if template_faces is not None and len(template_faces):
         F = np.asarray(template_faces)
         names = list(L)
-        P = np.array([L[n] for n in names])
-        _, before = closest_points_on_mesh(V, F, P, tree)
+        _, before = closest_points_on_mesh(V, F, np.array([L[n] for n in names]), tree)
         onto, _ = closest_points_on_mesh(V, F, np.array([new[n] for n in names]), tree)
         size = float(np.linalg.norm(V.max(0) - V.min(0)))
         for i, n in enumerate(names):
             if before[i] <= ON_SURFACE * size:          # annotated on the surface: kept there
                 new[n] = onto[i]
-    for n in L:
-        moved[n] = float(np.linalg.norm(new[n] - L[n]))
-    return Calibration(landmarks=new, moved=moved, offsets=offsets, shrink=shrink,
-                       case_errors=errors,
-                       estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
-                       used=list(per_case), left_out=left_out, results=results)
+    moved = {n: float(np.linalg.norm(new[n] - L[n])) for n in L}
+    return new, moved, shrink
 
 
 def _within(progress, i, n, name):
