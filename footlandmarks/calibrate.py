@@ -79,6 +79,8 @@ def run_calibration(template_path: str, landmark_path: str, scan_dir: str, out_p
                     options=options, progress=progress)
     for name, why in cal.left_out:
         print(f"left out {name}: {why}", file=out)
+    for w in cal.warnings:
+        print(f"warning: {w}", file=out)
     mm = _to_mm(template.vertices)
     unit = "mm" if mm is not None else "template units"
     f = mm or 1.0

@@ -159,6 +159,8 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
         made = write_calibrated(context, template, cal)
         for name, why in cal.left_out:
             self.report({'WARNING'}, f"'{name}' was not learnt from: {why}")
+        for w in cal.warnings:
+            self.report({'WARNING'}, w[0].upper() + w[1:])
         most = max(cal.moved, key=cal.moved.get)
         before = sum(cal.case_errors[c] for c in cal.used) / len(cal.used)
         after = sum(cal.estimated_errors[c] for c in cal.used) / len(cal.used)

@@ -5,9 +5,9 @@ Part of a transfer's error is the same on every scan: where the template's annot
 from foot to foot (docs/method-notes.md, "Where the remaining error is"). Registering the
 template onto scans whose landmarks are known shows it: each case's error, mapped back
 through the fit's local linear map at the landmark into the template's frame, is an offset on
-the template; their mean, shrunk towards zero as far as the cases disagree (positive-part
-James-Stein: a landmark whose offsets scatter around nothing is left where it is), moves the
-template's landmark. The result is an ordinary landmark set for the same template mesh, so
+the template; their mean, shrunk towards zero as far as the cases disagree (empirical Bayes
+over the landmarks: a landmark whose offsets scatter around nothing is left where it is),
+moves the template's landmark. The result is an ordinary landmark set for the same template mesh, so
 every other path (Blender, batch, the API) uses it unchanged.
 """
 from __future__ import annotations
@@ -29,6 +29,9 @@ FAILED_FACTOR = 3.0     # a case this many times the median case's error is a fa
 FAILED_FLOOR = 0.03     # once past this share of the template's length too (8 mm on a foot)
 # a landmark this close to the template's surface (a fraction of its size) is kept on it
 ON_SURFACE = 0.01
+# below this many scans a calibration is a gamble: on footbench the calibrated landmarks were
+# worse than the template's for 15 % of random sets of 2 scans, 7 % of 3, 5 % of 5, none of 10
+FEW_SCANS = 5
 
 
 @dataclass
@@ -47,6 +50,7 @@ class Calibration:
     used: list = field(default_factory=list)       # the cases learnt from
     left_out: list = field(default_factory=list)   # (case, why) of cases not learnt from
     results: dict = field(default_factory=dict)    # case -> the registration's Result
+    warnings: list = field(default_factory=list)   # what the user should know about the result
 
     @property
     def offsets(self) -> dict:
@@ -96,16 +100,33 @@ def _rigid_map(result) -> np.ndarray | None:
     return None if T is None else T.s * np.asarray(T.R)
 
 
-def shrunk_mean(offsets: np.ndarray) -> tuple[np.ndarray, float]:
-    """(mean offset times its share, the share): positive-part James-Stein towards zero, the
-    share 1 - (spread / n) / |mean|^2; no share for fewer than two cases."""
-    n = len(offsets)
-    if n < 2:
-        return np.zeros(3), 0.0
-    mean = offsets.mean(0)
-    noise = offsets.var(0, ddof=1).sum() / n
-    share = float(np.clip(1.0 - noise / max(float(mean @ mean), 1e-300), 0.0, 1.0))
-    return mean * share, share
+def shrunk_means(offsets: dict) -> tuple[dict, dict]:
+    """name -> (n, 3) offsets  =>  (name -> the shift applied, name -> its share of the mean).
+
+    Empirical Bayes across the landmarks (Efron and Morris 1973): each landmark's true offset
+    is taken as drawn around zero with one spread tau^2 that all landmarks share, estimated
+    from them all as the mean of |mean|^2 - noise (noise: the trace of the landmark's offset
+    covariance over n, what its mean would scatter by), floored at zero; a landmark keeps the
+    share tau^2 / (tau^2 + noise) of its mean. Pooling tau^2 over twelve landmarks is what
+    keeps it steady with a few scans, where each landmark's own |mean|^2 (positive-part
+    James-Stein alone, which this is with one landmark) swings with every case: on footbench,
+    of 300 random sets of 3 calibration scans, that made the landmarks worse than the
+    template's 17 % of the time, this 7 % (2 scans: 29 and 15 %; docs/benchmarks.md). A landmark with fewer than two cases is not moved and not
+    counted.
+    """
+    means, noise = {}, {}
+    for n, O in offsets.items():
+        O = np.asarray(O, dtype=np.float64).reshape(-1, 3)
+        if len(O) >= 2:
+            means[n] = O.mean(0)
+            noise[n] = float(O.var(0, ddof=1).sum()) / len(O)
+    tau2 = max(float(np.mean([m @ m - noise[n] for n, m in means.items()])), 0.0) if means else 0.0
+    shifts, shares = {}, {}
+    for n in offsets:
+        share = tau2 / (tau2 + noise[n]) if n in means and tau2 > 0 else 0.0
+        shifts[n] = means[n] * share if n in means else np.zeros(3)
+        shares[n] = float(share)
+    return shifts, shares
 
 
 def calibrate(template_vertices, template_landmarks: dict, cases, template_faces=None,
@@ -154,10 +175,16 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
                          f"{len(per_case)} of {len(cases)} were usable"
                          + "".join(f"; {c}: {why}" for c, why in left_out))
     new, moved, shrink = calibrated_landmarks(V, L, per_case, template_faces, tree)
+    warnings = []
+    if len(per_case) < FEW_SCANS:
+        warnings.append(f"learnt from {len(per_case)} scans only: with fewer than {FEW_SCANS} a "
+                        "calibration can make the landmarks worse rather than better; add "
+                        "annotated scans, and compare on a scan it did not learn from")
     return Calibration(landmarks=new, moved=moved, shrink=shrink, case_offsets=per_case,
                        case_errors=errors,
                        estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
-                       used=list(per_case), left_out=left_out, results=results)
+                       used=list(per_case), left_out=left_out, results=results,
+                       warnings=warnings)
 
 
 def offsets_by_landmark(names, case_offsets: dict) -> dict:
@@ -170,13 +197,11 @@ def offsets_by_landmark(names, case_offsets: dict) -> dict:
 def calibrated_landmarks(template_vertices, template_landmarks: dict, case_offsets: dict,
                          template_faces=None, tree: cKDTree | None = None):
     """(landmarks, moved, shares) from the cases' offsets: each landmark moved by their shrunk
-    mean (shrunk_mean), then back onto the template's surface where it was annotated on it."""
+    mean (shrunk_means), then back onto the template's surface where it was annotated on it."""
     V, L = template_vertices, template_landmarks
     tree = tree or cKDTree(V)
-    new, shrink = {}, {}
-    for n, O in offsets_by_landmark(L, case_offsets).items():
-        shift, shrink[n] = shrunk_mean(O)
-        new[n] = L[n] + shift
+    shifts, shrink = shrunk_means(offsets_by_landmark(L, case_offsets))
+    new = {n: L[n] + shifts[n] for n in L}
     if template_faces is not None and len(template_faces):
         F = np.asarray(template_faces)
         names = list(L)
@@ -212,13 +237,11 @@ def _left_out_in_turn(V, L, per_case, results, cases, tree) -> dict:
     out = {}
     for case in per_case:
         r, truth = results[case], truths[case]
-        errs = []
-        for n, p in r.landmarks.items():
-            if n not in truth:
-                continue
-            others = np.array([o[n] for c, o in per_case.items() if c != case and n in o]).reshape(-1, 3)
-            shift, _ = shrunk_mean(others)
-            A = local_map(V, r.deformed_vertices, L[n], tree, prior=_rigid_map(r))
-            errs.append(np.linalg.norm(np.asarray(truth[n]) - (p + A @ shift)))
+        others = {c: o for c, o in per_case.items() if c != case}
+        shifts, _ = shrunk_means(offsets_by_landmark(L, others))
+        prior = _rigid_map(r)
+        errs = [np.linalg.norm(np.asarray(truth[n]) - (p + local_map(V, r.deformed_vertices, L[n], tree,
+                                                                  prior=prior) @ shifts[n]))
+                for n, p in r.landmarks.items() if n in truth]
         out[case] = float(np.mean(errs)) / r.scale
     return out

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from footlandmarks.core.calibration import (calibrate, local_map, shrunk_mean,
+from footlandmarks.core.calibration import (calibrate, local_map, shrunk_means,
                                             template_offsets)
 from footlandmarks.core.errors import InputError
 from footlandmarks.core.geometry import rotation_about
@@ -14,16 +14,38 @@ from footlandmarks.core.meshio import write_ply
 
 
 def test_the_mean_offset_is_kept_as_far_as_the_cases_agree():
+    rng = np.random.default_rng(0)
     same = np.tile([1.0, -2.0, 0.5], (6, 1))
-    shift, share = shrunk_mean(same)
-    assert share == 1.0 and np.allclose(shift, [1.0, -2.0, 0.5])
     scattered = np.array([[1, 0, 0], [-1, 0, 0], [0, 2, 0], [0, -2, 0.0]])
-    shift, share = shrunk_mean(scattered)
-    assert share == 0.0 and np.allclose(shift, 0)
-    noisy = same + np.random.default_rng(0).normal(scale=1.0, size=same.shape)
-    shift, share = shrunk_mean(noisy)
-    assert 0 < share < 1 and np.allclose(shift, noisy.mean(0) * share)
-    assert shrunk_mean(same[:1])[1] == 0.0            # one case says nothing about spread
+    noisy = same + rng.normal(scale=1.0, size=same.shape)
+    shift, share = shrunk_means({"agree": same, "scatter": scattered, "noisy": noisy,
+                                 "once": same[:1]})
+    assert share["agree"] == 1.0 and np.allclose(shift["agree"], same[0])
+    assert np.allclose(shift["scatter"], 0)          # cases scattered around nothing: not moved
+    assert 0 < share["noisy"] < 1 and np.allclose(shift["noisy"], noisy.mean(0) * share["noisy"])
+    assert share["once"] == 0.0 and np.allclose(shift["once"], 0)   # one case: no spread known
+    # nothing but scatter anywhere: nothing moves
+    shift, share = shrunk_means({"a": scattered, "b": -scattered})
+    assert max(share.values()) == 0.0 and np.allclose(shift["a"], 0)
+
+
+def test_one_landmark_alone_is_positive_part_james_stein():
+    O = np.array([1.0, 0.2, -0.3]) + np.random.default_rng(1).normal(scale=0.5, size=(5, 3))
+    m = O.mean(0)
+    js = max(1 - O.var(0, ddof=1).sum() / len(O) / (m @ m), 0.0)
+    shift, share = shrunk_means({"heel": O})
+    assert share["heel"] == pytest.approx(js) and np.allclose(shift["heel"], js * m)
+
+
+def test_a_landmark_that_agrees_keeps_more_than_one_that_scatters():
+    """The spread of the true offsets is pooled over the landmarks; each keeps its mean by its
+    own noise: of two equal means the noisier is shrunk more."""
+    rng = np.random.default_rng(2)
+    base = {n: rng.normal(size=3) for n in "abcdef"}
+    tight = {n: base[n] + rng.normal(scale=0.1, size=(4, 3)) for n in base}
+    tight["loose"] = base["a"] + rng.normal(scale=1.5, size=(4, 3))
+    _, share = shrunk_means(tight)
+    assert share["loose"] < 0.8 * min(share[n] for n in base)
 
 
 def _similarity_part(M):
@@ -105,6 +127,14 @@ def test_calibration_learns_an_annotators_convention(template_5k, convention):
     assert np.mean(list(cal.estimated_errors.values())) < 0.5 * np.mean(list(cal.case_errors.values()))
     assert all(np.isfinite(p).all() for p in cal.landmarks.values())
     assert np.allclose(L["heel"], template_5k[2]["heel"])       # the caller's landmarks untouched
+    assert len(cal.warnings) == 1 and "3 scans only" in cal.warnings[0]   # few scans: said so
+
+
+def test_enough_scans_bring_no_warning(template_5k, convention, monkeypatch):
+    import footlandmarks.core.calibration as calibration
+    V, F, L = template_5k
+    monkeypatch.setattr(calibration, "FEW_SCANS", 3)
+    assert calibrate(V, L, convention[1], template_faces=F).warnings == []
 
 
 def test_a_case_whose_fit_failed_is_not_learnt_from(template_5k, convention):
@@ -174,6 +204,7 @@ def test_the_command_writes_a_landmark_file_the_template_takes(tmp_path, templat
     text = capsys.readouterr().out
     assert "no landmark file beside 1 scan(s), left out: unmarked.ply" in text
     assert "heel" in text and "estimated with the calibrated ones" in text
+    assert "warning: learnt from 3 scans only" in text
     got = read_landmarks(str(out))
     assert list(got) == list(L) and np.linalg.norm(got["heel"] - other_heel) < 0.0015
     assert json.load(open(out))["calibrated_from"] == ["scan_0", "scan_1", "scan_2"]
