@@ -4,6 +4,7 @@ import bpy
 
 from . import convert
 from .calibrate_operator import annotated_scans
+from .core.calibration import FEW_SCANS
 from .operators import running_job, selected_scans
 from .props import copy_options, draw_options
 
@@ -60,6 +61,8 @@ class FOOTLM_PT_main(_FootPanel, bpy.types.Panel):
                                  text=f"Calibrate Template on {len(annotated)} Scans")
             op.template = s.template.name
             copy_options(s, op)
+            if len(annotated) < FEW_SCANS:     # a few scans can make it worse: say so first
+                layout.label(text=f"Fewer than {FEW_SCANS} scans: it may not help", icon='INFO')
 
 
 class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):

@@ -61,6 +61,7 @@ def test_calibrate_from_your_own_landmarks_on_the_scans(scene, addon):
     bpy.types.FOOTLM_PT_main.draw(panel, bpy.context)
     assert any(c[0] == "operator" and c[1][0] == "footlandmarks.calibrate_template"
                and c[2]["text"] == "Calibrate Template on 3 Scans" for c in panel.layout.calls)
+    assert any(c[0] == "label" and "Fewer than 5 scans" in c[2]["text"] for c in panel.layout.calls)
     assert bpy.ops.footlandmarks.calibrate_template() == {'FINISHED'}
     ob, lm = _calibrated(tmpl)
     assert ob.data == tmpl.data                                  # the same mesh, linked
