@@ -5,9 +5,9 @@ Part of a transfer's error is the same on every scan: where the template's annot
 from foot to foot (docs/method-notes.md, "Where the remaining error is"). Registering the
 template onto scans whose landmarks are known shows it: each case's error, mapped back
 through the fit's local linear map at the landmark into the template's frame, is an offset on
-the template; their mean, shrunk towards zero as far as the cases disagree (empirical Bayes
-over the landmarks: a landmark whose offsets scatter around nothing is left where it is),
-moves the template's landmark. The result is an ordinary landmark set for the same template mesh, so
+the template; their mean, shrunk towards zero as far as the cases disagree (a landmark whose
+offsets scatter around nothing is left where it is; shrunk_means), moves the template's
+landmark. The result is an ordinary landmark set for the same template mesh, so
 every other path (Blender, batch, the API) uses it unchanged.
 """
 from __future__ import annotations
@@ -30,8 +30,11 @@ FAILED_FLOOR = 0.03     # once past this share of the template's length too (8 m
 # a landmark this close to the template's surface (a fraction of its size) is kept on it
 ON_SURFACE = 0.01
 # below this many scans a calibration is a gamble: on footbench the calibrated landmarks were
-# worse than the template's for 15 % of random sets of 2 scans, 7 % of 3, 5 % of 5, none of 10
+# worse than the template's for 16 % of random sets of 2 scans, 10 % of 3, 5 % of 5, none of 10
 FEW_SCANS = 5
+# the pooled spread of the landmarks' offsets counts as this many cases of a landmark's own
+# (shrunk_means)
+POOLED_DOF = 6
 
 
 @dataclass
@@ -103,27 +106,37 @@ def _rigid_map(result) -> np.ndarray | None:
 def shrunk_means(offsets: dict) -> tuple[dict, dict]:
     """name -> (n, 3) offsets  =>  (name -> the shift applied, name -> its share of the mean).
 
-    Empirical Bayes across the landmarks (Efron and Morris 1973): each landmark's true offset
-    is taken as drawn around zero with one spread tau^2 that all landmarks share, estimated
-    from them all as the mean of |mean|^2 - noise (noise: the trace of the landmark's offset
-    covariance over n, what its mean would scatter by), floored at zero; a landmark keeps the
-    share tau^2 / (tau^2 + noise) of its mean. Pooling tau^2 over twelve landmarks is what
-    keeps it steady with a few scans, where each landmark's own |mean|^2 (positive-part
-    James-Stein alone, which this is with one landmark) swings with every case: on footbench,
-    of 300 random sets of 3 calibration scans, that made the landmarks worse than the
-    template's 17 % of the time, this 7 % (2 scans: 29 and 15 %; docs/benchmarks.md). A landmark with fewer than two cases is not moved and not
-    counted.
+    Each landmark keeps the share tau^2 / (tau^2 + noise) of its mean offset, noise being what
+    that mean scatters by (the trace of the offsets' covariance over n) and tau^2 how far true
+    offsets spread. Estimated from the landmark alone (|mean|^2 - noise, floored at zero) that
+    is positive-part James-Stein, which adapts to a landmark whose annotation alone differs but
+    swings with every case when the scans are few; pooled over the landmarks (empirical Bayes,
+    Efron and Morris 1973) it is steady but gives a landmark that needs no correction a share of
+    the others' spread. So tau^2 is taken between the two on a log scale,
+    own^w pooled^(1 - w), the landmark's own weight w = (n - 1) / (n - 1 + POOLED_DOF) growing
+    with its cases. On footbench, 300 random sets of 3 calibration scans: worse than the
+    template 10 % of the time against 17 % for James-Stein alone, 7 % fully pooled; with one
+    landmark annotated differently (simulated), the others' spurious shift 0.46 mm against
+    0.32 and 0.81 (docs/benchmarks.md). A landmark with fewer than two cases is not moved and
+    not counted.
     """
-    means, noise = {}, {}
+    means, noise, dof = {}, {}, {}
     for n, O in offsets.items():
         O = np.asarray(O, dtype=np.float64).reshape(-1, 3)
         if len(O) >= 2:
             means[n] = O.mean(0)
             noise[n] = float(O.var(0, ddof=1).sum()) / len(O)
-    tau2 = max(float(np.mean([m @ m - noise[n] for n, m in means.items()])), 0.0) if means else 0.0
+            dof[n] = len(O) - 1
+    own = {n: max(float(m @ m) - noise[n], 0.0) for n, m in means.items()}
+    pooled = max(float(np.mean([float(m @ m) - noise[n] for n, m in means.items()])), 0.0) \
+        if means else 0.0
     shifts, shares = {}, {}
     for n in offsets:
-        share = tau2 / (tau2 + noise[n]) if n in means and tau2 > 0 else 0.0
+        share = 0.0
+        if n in means:
+            w = dof[n] / (dof[n] + POOLED_DOF)
+            tau2 = own[n] ** w * pooled ** (1.0 - w)
+            share = tau2 / (tau2 + noise[n]) if tau2 > 0 else 0.0
         shifts[n] = means[n] * share if n in means else np.zeros(3)
         shares[n] = float(share)
     return shifts, shares

@@ -48,6 +48,45 @@ def test_a_landmark_that_agrees_keeps_more_than_one_that_scatters():
     assert share["loose"] < 0.8 * min(share[n] for n in base)
 
 
+def _shift_errors(true, sd, n, draws=300, seed=3):
+    """Mean |shift - true| per landmark over random draws of n cases with noise sd."""
+    rng = np.random.default_rng(seed)
+    names = [f"l{i}" for i in range(len(true))]
+    err = np.zeros(len(true))
+    for _ in range(draws):
+        O = true + rng.normal(scale=sd / np.sqrt(3), size=(n, len(true), 3))
+        shift, _ = shrunk_means({nm: O[:, i] for i, nm in enumerate(names)})
+        err += [np.linalg.norm(shift[nm] - true[i]) for i, nm in enumerate(names)]
+    return err / draws
+
+
+def _james_stein_errors(true, sd, n, draws=300, seed=3):
+    rng = np.random.default_rng(seed)
+    err = np.zeros(len(true))
+    for _ in range(draws):
+        O = true + rng.normal(scale=sd / np.sqrt(3), size=(n, len(true), 3))
+        m = O.mean(0)
+        share = np.clip(1 - O.var(0, ddof=1).sum(-1) / n / (m * m).sum(-1), 0, 1)
+        err += np.linalg.norm(m * share[:, None] - true, axis=1)
+    return err / draws
+
+
+def test_one_landmark_annotated_differently_leaves_the_others_nearly_still():
+    """An annotator who differs on the heel alone: the heel is corrected, the eleven others
+    (no true offset) pick up little of the heel's spread (0.33 mm; pooling it fully: 0.7)."""
+    true = np.zeros((12, 3))
+    true[5] = [7.0, 0.0, 0.0]
+    err = _shift_errors(true, sd=2.0, n=5)
+    assert err[5] < 1.2 and np.delete(err, 5).mean() < 0.45
+
+
+def test_with_few_scans_the_pooled_spread_steadies_every_landmark():
+    """Every landmark off by a similar amount (footbench's kind of offset), three scans: less
+    error than each landmark shrunk on its own evidence."""
+    true = np.random.default_rng(4).normal(size=(12, 3)) * 1.2
+    assert _shift_errors(true, sd=2.5, n=3).mean() < 0.97 * _james_stein_errors(true, sd=2.5, n=3).mean()
+
+
 def _similarity_part(M):
     """The closest rotation times scale to M (what a rigid stage would have found)."""
     U, S, Wt = np.linalg.svd(M)
