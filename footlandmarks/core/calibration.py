@@ -116,8 +116,8 @@ def shrunk_means(offsets: dict) -> tuple[dict, dict]:
     own^w pooled^(1 - w), the landmark's own weight w = (n - 1) / (n - 1 + POOLED_DOF) growing
     with its cases. On footbench, 300 random sets of 3 calibration scans: worse than the
     template 10 % of the time against 17 % for James-Stein alone, 7 % fully pooled; with one
-    landmark annotated differently (simulated), the others' spurious shift 0.46 mm against
-    0.32 and 0.81 (docs/benchmarks.md). A landmark with fewer than two cases is not moved and
+    landmark annotated differently (simulated, five scans), the others' spurious shift 0.33 mm
+    against 0.21 and 0.69 (docs/benchmarks.md). A landmark with fewer than two cases is not moved and
     not counted.
     """
     means, noise, dof = {}, {}, {}
