@@ -8,8 +8,8 @@ from . import convert
 from .background import Job
 from .core import FootLandmarksError
 from .core.calibration import calibrate
-from .operators import (NAVIGATION, UserError, _template_arrays, failure_text,
-                        made_by_a_prediction, redraw_sidebars, running_job, scan_arrays,
+from .operators import (NAVIGATION, UserError, _template_arrays, can_run_in_window,
+                        failure_text, made_by_a_prediction, redraw_sidebars, scan_arrays,
                         selection_template, set_running, stop_in_window)
 from .props import RegistrationOptions, copy_options, draw_options, to_options
 
@@ -80,7 +80,7 @@ class FOOTLM_OT_calibrate_template(RegistrationOptions, bpy.types.Operator):
         settings = getattr(context.scene, "footlandmarks", None)
         if settings is not None:
             copy_options(settings, self)          # the settings its predictions will use
-        if context.window is None or bpy.app.background or running_job()[0] is not None:
+        if not can_run_in_window(context):
             return self.execute(context)
         try:
             _, t, cases = self._inputs(context)

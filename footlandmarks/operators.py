@@ -389,7 +389,7 @@ class FOOTLM_OT_predict(RegistrationOptions, bpy.types.Operator):
         settings = getattr(context.scene, "footlandmarks", None)
         if settings is not None:
             copy_options(settings, self)
-        if context.window is None or bpy.app.background or _running["job"] is not None:
+        if not can_run_in_window(context):
             return self.execute(context)
         try:
             template, targets, extra = self._objects(context)
@@ -588,6 +588,12 @@ _running = {"job": None, "label": ""}
 def running_job():
     """(job, "scan i of n" or "") of the prediction running in the window, or (None, "")."""
     return _running["job"], _running["label"]
+
+
+def can_run_in_window(context) -> bool:
+    """Whether an operator can run on a worker thread with the window live: there is a window,
+    Blender is not in background mode, and nothing else runs there (one at a time)."""
+    return context.window is not None and not bpy.app.background and _running["job"] is None
 
 
 def set_running(job, label: str) -> None:

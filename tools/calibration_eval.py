@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from footlandmarks.core import Options, predict_landmarks  # noqa: E402
 from footlandmarks.core.calibration import (calibrate, calibrated_landmarks,  # noqa: E402
-                                            local_map, offsets_by_landmark, shrunk_means)
+                                            local_maps, offsets_by_landmark, shrunk_means)
 from footlandmarks.suite import iter_cases, source_template  # noqa: E402
 
 
@@ -47,11 +47,8 @@ def suite_fits(V, F, landmarks, cases, seed):
 def linear_scores(V, L, cases, results, tree):
     """A function of per-landmark template shifts -> the suite's case errors, through each fit's
     local maps (no registration)."""
-    maps = []
-    for (_, _, t, mm), r in zip(cases, results):
-        prior = r.transform.s * np.asarray(r.transform.R)
-        maps.append((t["landmarks"], r.landmarks, mm,
-                     {n: local_map(V, r.deformed_vertices, L[n], tree, prior=prior) for n in L}))
+    maps = [(t["landmarks"], r.landmarks, mm, local_maps(V, L, r, tree))
+            for (_, _, t, mm), r in zip(cases, results)]
 
     def score(shifts):
         return np.array([mm * np.mean([np.linalg.norm(np.asarray(p) - (lm[n] + A[n] @ shifts[n]))

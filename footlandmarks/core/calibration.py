@@ -81,20 +81,26 @@ def local_map(template_vertices: np.ndarray, deformed_vertices: np.ndarray, poin
     return np.linalg.solve((gram + lam * np.eye(3)).T, (b.T @ a + lam * prior).T).T
 
 
-def template_offsets(template_vertices, template_landmarks: dict, result: Result, truth: dict,
-                     tree: cKDTree | None = None) -> dict:
-    """name -> the case's error (truth - prediction) as an offset on the template, for the
-    landmarks truth has."""
+def local_maps(template_vertices, template_landmarks: dict, result: Result,
+               tree: cKDTree | None = None, names=None) -> dict:
+    """name -> the fit's local map (local_map) at each template landmark (those in names, else
+    all the result has), pinned along the normal to the rigid stage's s R."""
     tree = tree or cKDTree(template_vertices)
     prior = _rigid_map(result)
-    out = {}
-    for name, p in result.landmarks.items():
-        if name not in truth:
-            continue
-        A = local_map(template_vertices, result.deformed_vertices, template_landmarks[name], tree,
-                      prior=prior)
-        out[name] = np.linalg.solve(A, np.asarray(truth[name], dtype=np.float64) - p)
-    return out
+    return {n: local_map(template_vertices, result.deformed_vertices, template_landmarks[n], tree,
+                         prior=prior)
+            for n in (result.landmarks if names is None else names)}
+
+
+def template_offsets(template_vertices, template_landmarks: dict, result: Result, truth: dict,
+                     tree: cKDTree | None = None, maps: dict | None = None) -> dict:
+    """name -> the case's error (truth - prediction) as an offset on the template, for the
+    landmarks truth has. maps: the fit's local_maps, if already at hand."""
+    names = [n for n in result.landmarks if n in truth]
+    if maps is None:
+        maps = local_maps(template_vertices, template_landmarks, result, tree, names)
+    return {n: np.linalg.solve(maps[n], np.asarray(truth[n], dtype=np.float64) - result.landmarks[n])
+            for n in names}
 
 
 def _rigid_map(result) -> np.ndarray | None:
@@ -127,18 +133,16 @@ def shrunk_means(offsets: dict) -> tuple[dict, dict]:
             means[n] = O.mean(0)
             noise[n] = float(O.var(0, ddof=1).sum()) / len(O)
             dof[n] = len(O) - 1
-    own = {n: max(float(m @ m) - noise[n], 0.0) for n, m in means.items()}
-    pooled = max(float(np.mean([float(m @ m) - noise[n] for n, m in means.items()])), 0.0) \
-        if means else 0.0
-    shifts, shares = {}, {}
-    for n in offsets:
-        share = 0.0
-        if n in means:
-            w = dof[n] / (dof[n] + POOLED_DOF)
-            tau2 = own[n] ** w * pooled ** (1.0 - w)
-            share = tau2 / (tau2 + noise[n]) if tau2 > 0 else 0.0
-        shifts[n] = means[n] * share if n in means else np.zeros(3)
-        shares[n] = float(share)
+    spread = {n: float(m @ m) - noise[n] for n, m in means.items()}   # tau^2 from n alone
+    pooled = max(float(np.mean(list(spread.values()))), 0.0) if means else 0.0
+    shifts = {n: np.zeros(3) for n in offsets}
+    shares = {n: 0.0 for n in offsets}
+    for n, m in means.items():
+        w = dof[n] / (dof[n] + POOLED_DOF)
+        tau2 = max(spread[n], 0.0) ** w * pooled ** (1.0 - w)
+        if tau2 > 0:
+            shares[n] = tau2 / (tau2 + noise[n])
+            shifts[n] = m * shares[n]
     return shifts, shares
 
 
@@ -157,7 +161,7 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
     L = {n: C[i] for i, n in enumerate(names)}
     cases = [(name, X, FX, _truth(truth, name)) for name, X, FX, truth in cases]
     tree = cKDTree(V)
-    per_case, errors, results, left_out = {}, {}, {}, []
+    per_case, errors, results, maps, left_out = {}, {}, {}, {}, []
     for i, (name, X, FX, truth) in enumerate(cases):
         report = None if progress is None else _within(progress, i, len(cases), name)
         if progress is not None:
@@ -173,7 +177,8 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
             left_out.append((name, str(e)))
             continue
         results[name] = r
-        per_case[name] = template_offsets(V, L, r, truth, tree)
+        maps[name] = local_maps(V, L, r, tree)       # once: the offsets and the estimate below
+        per_case[name] = template_offsets(V, L, r, truth, tree, maps[name])
         errors[name] = float(np.mean([np.linalg.norm(np.asarray(truth[n]) - r.landmarks[n])
                                       for n in shared])) / r.scale
     if errors:
@@ -195,7 +200,7 @@ def calibrate(template_vertices, template_landmarks: dict, cases, template_faces
                         "annotated scans, and compare on a scan it did not learn from")
     return Calibration(landmarks=new, moved=moved, shrink=shrink, case_offsets=per_case,
                        case_errors=errors,
-                       estimated_errors=_left_out_in_turn(V, L, per_case, results, cases, tree),
+                       estimated_errors=_left_out_in_turn(L, per_case, results, maps, cases),
                        used=list(per_case), left_out=left_out, results=results,
                        warnings=warnings)
 
@@ -243,18 +248,16 @@ def _truth(truth, case) -> dict:
     return {n: C[i] for i, n in enumerate(names)}
 
 
-def _left_out_in_turn(V, L, per_case, results, cases, tree) -> dict:
+def _left_out_in_turn(L, per_case, results, maps, cases) -> dict:
     """case -> its mean landmark error had it been calibrated on the other cases: each
     landmark moved by the others' shrunk mean offset, through this fit's local map."""
     truths = {name: truth for name, _, _, truth in cases}
     out = {}
     for case in per_case:
-        r, truth = results[case], truths[case]
-        others = {c: o for c, o in per_case.items() if c != case}
-        shifts, _ = shrunk_means(offsets_by_landmark(L, others))
-        prior = _rigid_map(r)
-        errs = [np.linalg.norm(np.asarray(truth[n]) - (p + local_map(V, r.deformed_vertices, L[n], tree,
-                                                                  prior=prior) @ shifts[n]))
+        r, truth, A = results[case], truths[case], maps[case]
+        shifts, _ = shrunk_means(offsets_by_landmark(L, {c: o for c, o in per_case.items()
+                                                          if c != case}))
+        errs = [np.linalg.norm(np.asarray(truth[n]) - (p + A[n] @ shifts[n]))
                 for n, p in r.landmarks.items() if n in truth]
         out[case] = float(np.mean(errs)) / r.scale
     return out
