@@ -97,13 +97,28 @@ def main(argv=None) -> int:
         return 2
 
 
+def _purge_session_tempdir() -> None:
+    """Remove this Blender session's own temporary folder (bpy.app.tempdir, "blender_XXXXXX"
+    under the system's or the preferences' temporary folder), as Blender's own exit does and
+    os._exit skips: without it every batch run left an empty folder in /tmp."""
+    try:
+        import bpy
+        folder = os.path.normpath(bpy.app.tempdir)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return
+    if os.path.basename(folder).startswith("blender_") and os.path.isdir(folder):
+        import shutil
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def exit_now(code: int) -> None:
     """Exit with `code`. Under the bpy module, skip the interpreter's shutdown: there the
     bpy 4.2 LTS module (4.2.0, 4.2.13, 4.2.23 checked) segfaults and 4.5.17 hangs once any
     add-on has registered a property callback (poll, update, dynamic enum items), so a
     finished batch reported exit code 139 instead of 0/1/2, or never returned. Our files
-    are closed by then."""
+    are closed by then; Blender's session folder is removed first, as its own exit would."""
     if "bpy" in sys.modules:
+        _purge_session_tempdir()
         sys.stdout.flush()
         sys.stderr.flush()
         try:                               # Blender's own C-level prints ("Info: Saved ...")

@@ -38,6 +38,9 @@ except ImportError as e:  # Blender would print the traceback and still exit 0
           "from a footlandmarks checkout with scipy importable by Blender's Python.",
           file=sys.stderr)
     sys.stderr.flush()
+    import shutil         # as exit_now does: Blender's session folder, then no shutdown
+    if "bpy" in sys.modules and "blender_" in sys.modules["bpy"].app.tempdir:
+        shutil.rmtree(sys.modules["bpy"].app.tempdir, ignore_errors=True)
     os._exit(2)
 # exit_now: flush and leave without the interpreter's shutdown, where the bpy modules 4.2 and
 # 4.5 crash or hang once an add-on registered property callbacks; in a real Blender (Debian's

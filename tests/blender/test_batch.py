@@ -23,8 +23,8 @@ def cli_command():
     return [sys.executable, "-m", "footlandmarks"]
 
 
-def run_cli(*args, cwd):
-    env = dict(os.environ, PYTHONPATH=REPO)
+def run_cli(*args, cwd, **env):
+    env = dict(os.environ, PYTHONPATH=REPO, **env)
     return subprocess.run([*cli_command(), *args], capture_output=True,
                           text=True, cwd=cwd, env=env, timeout=300)
 
@@ -37,10 +37,14 @@ def test_batch_three_scans_one_broken(tmp_path, standard_dir):
     (scans / "broken.stl").write_bytes(b"solid nothing here\n")
     src = os.path.join(standard_dir, "source")
     out = tmp_path / "out"
+    tmp = tmp_path / "tmp"              # Blender's temporary folder goes under TMPDIR
+    tmp.mkdir()
     p = run_cli("batch", "--template", os.path.join(src, "template_2k.ply"),
                 "--landmarks", os.path.join(src, "template_landmarks.json"),
-                "--scans", str(scans), "--out", str(out), "--iterations", "4", "--blend", cwd=tmp_path)
+                "--scans", str(scans), "--out", str(out), "--iterations", "4", "--blend", cwd=tmp_path,
+                TMPDIR=str(tmp))
     assert p.returncode == 1, p.stderr[-2000:]              # one scan failed -> non-zero exit
+    assert os.listdir(tmp) == []        # its session folder ("blender_XXXXXX") removed on exit
     assert "broken: ERROR" in p.stdout and "STL" in p.stdout
     assert "Traceback" not in p.stdout + p.stderr
     assert "2 of 3 scans done" in p.stdout

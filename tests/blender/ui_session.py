@@ -44,6 +44,7 @@ def finish(code):
         json.dump(report, f, indent=1)
     sys.stdout.flush()
     sys.stderr.flush()
+    shutil.rmtree(bpy.app.tempdir, ignore_errors=True)     # as Blender's own exit would
     os._exit(code)      # quit_blender would ask nothing, but would also exit 0 after a failure
 
 
