@@ -306,18 +306,19 @@ class NodewiseSolver:
           sum_i w_ij q_i [v_i - n_j, 1]^T + [R_j | T_j] (data moments of ``data_moments``),
         so a batch touches each of its pairs once.
         """
-        J, vi, take = b.J, b.vi, np.take        # np.take: several times faster than fancy indexing
-        p = take(table, J, axis=0)
+        J, vi = b.J, b.vi          # ndarray.take: several times faster than fancy indexing,
+        # and as a method without np.take's Python wrapper (~8 calls a batch, ~15 ms a case)
+        p = table.take(J, axis=0)
         mom, const = p[:, :16].reshape(-1, 4, 4), p[:, 16:28].reshape(-1, 3, 4)
         mu_y, inv_w = p[:, 28:31], p[:, 31:]
-        GJ = take(G, J, axis=0)
-        q = take(arho, vi)[:, None] * (take(c, vi, axis=0) - take(Vd, vi, axis=0))
+        GJ = G.take(J, axis=0)
+        q = arho.take(vi)[:, None] * (c.take(vi, axis=0) - Vd.take(vi, axis=0))
         nd, ns = len(vi), len(b.sk)
         cols = b.cols
         np.multiply(q[:, :, None], b.yd1[:, None, :], out=cols[:nd])
-        Tk = take(G[:, :, 3], b.sk, axis=0)
+        Tk = G[:, :, 3].take(b.sk, axis=0)
         np.multiply(Tk[:, :, None], b.se1[:, None, :], out=cols[nd:nd + ns])
-        cols[nd + ns:, :, 3] = np.einsum("pab,pb->pa", take(G, b.pk, axis=0), b.pe1)
+        cols[nd + ns:, :, 3] = np.einsum("pab,pb->pa", G.take(b.pk, axis=0), b.pe1)
         S = (b.agg @ cols.reshape(-1, 12)).reshape(-1, 3, 4)
         S += GJ @ mom
         S += const
@@ -329,7 +330,7 @@ class NodewiseSolver:
         # v'_i moves by w_ij (dR_j v_i + dtau_j), dtau_j = dT_j - dR_j n_j
         step = Gn - GJ
         step[:, :, 3] -= np.einsum("jab,jb->ja", step[:, :, :3], b.nodes)
-        dV = np.einsum("pab,pb->pa", take(step, b.dl, axis=0), b.wv1)
+        dV = np.einsum("pab,pb->pa", step.take(b.dl, axis=0), b.wv1)
         Vd.reshape(-1)[b.vi3] += dV.ravel()
         G[J] = Gn
 
