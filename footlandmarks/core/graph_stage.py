@@ -45,6 +45,16 @@ def graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timi
     graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
                         rng, weighting=opts.weighting)
     graph.node_vertex = pool[graph.node_vertex]
+    p = with_fitted(graph, Y, Fw, target, opts, rng, one_sided, fitted)
+    timings["graph"] = time.perf_counter() - t
+    return p
+
+
+def with_fitted(graph, Y, Fw, target: TargetSurface, opts: Options, rng, one_sided=False, fitted=None,
+                coarse_points=True) -> GraphProblem:
+    """The problem of fitting graph with the template vertices in fitted (None: all; at most
+    max_fit_points of them, evenly spread), and their coarse subset unless coarse_points is
+    False (for stages after the coarse ones); orients a point-cloud target's normals."""
     fit_idx = np.arange(len(Y)) if fitted is None else np.flatnonzero(fitted)
     if opts.max_fit_points is not None and len(fit_idx) > opts.max_fit_points:
         fit_idx = fit_idx[even_subsample(Y[fit_idx], opts.max_fit_points, rng)]
@@ -56,9 +66,8 @@ def graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timi
     else:
         N = point_cloud_normals(Y)
         target.oriented = False          # unsigned template normals: the facing test ignores sign
-    timings["graph"] = time.perf_counter() - t
     coarse = None
-    if opts.coarse_stages and len(fit_idx) > opts.coarse_points:
+    if coarse_points and opts.coarse_stages and len(fit_idx) > opts.coarse_points:
         coarse = even_subsample(Y[fit_idx], opts.coarse_points, rng)
     # the same fit points, put in Z-order: their k-d queries (every ICP iteration) run faster
     order = spatial_order(Y[fit_idx])

@@ -76,6 +76,11 @@ class Options:
                                       # graph_neighbors=10 up to 0.12, the paper 0.4-1.3
     pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
                                       # best rigid poses, and the least bent fit kept (ours)
+    rim_band: float | None = 0.3      # one-sided scans, with pick_by_bending: after the stiff
+                                      # stages the data terms see the template only up to this
+                                      # share of the scan's thickness short of its open rim
+                                      # (core.partial.below_rim; None: all of it). 3 cm soles:
+                                      # 9.41 -> 7.6-8.0 mm mean (docs/method-notes.md)
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
     # --- output
     snap_landmarks: bool = False      # project each landmark onto the scan surface
@@ -91,7 +96,7 @@ class Options:
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        skip_open_edge=False,
-                       pick_by_bending=False, max_bending=None, coarse_stages=0, tol=2e-4,
+                       pick_by_bending=False, rim_band=None, max_bending=None, coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
 
@@ -165,6 +170,8 @@ class Options:
             problems.append("one_sided must be 'auto', 'on' or 'off'")
         if self.template_side not in (None, "left", "right"):
             problems.append("template_side must be 'left', 'right' or None")
+        if self.rim_band is not None and not 0.0 <= self.rim_band < 1.0:
+            problems.append("rim_band must be within [0, 1) (or None: fit all of the template)")
         if self.max_bending is not None and not self.max_bending > 0:
             problems.append("max_bending must be positive (or None: never warn)")
         if self.scale_bounds is not None and not (

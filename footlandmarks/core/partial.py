@@ -111,6 +111,20 @@ class Slab:
         return h <= np.percentile(h, 0.5) + self.thickness
 
 
+def below_rim(Y: np.ndarray, X: np.ndarray, band: float) -> np.ndarray:
+    """Vertices of the template Y (placed on the one-sided scan X) that lie short of the scan's
+    open rim, the far face of its slab, by band x the slab's thickness: the template there is
+    fitted; above it the scan saw nothing, and just below it the rigid pose's height error
+    (a few mm) leaves unsure what the scan saw. The rim is the face the template reaches
+    beyond (the sole is the other)."""
+    slab = Slab.of_scan(X)
+    h, hx = Y @ slab.axis, X @ slab.axis
+    lo, hi = np.percentile(hx, [0.5, 99.5])
+    if (h < lo).sum() > (h > hi).sum():          # the template goes on past lo: that is the rim
+        return h >= lo + band * slab.thickness
+    return h <= hi - band * slab.thickness
+
+
 def icp_to_slab(X, Y, T: Similarity, slab: Slab, sign: float, iters: int, trim: float = 0.9,
                 scale_bounds=ONE_SIDED_SCALE):
     """Scaled symmetric ICP between X and the slab of T(Y); returns (T, trimmed symmetric distance)."""

@@ -9,9 +9,9 @@ import copy
 import time
 
 from .correspondences import TargetSurface
-from .graph_stage import fit_problem, graph_problem, moved
+from .graph_stage import fit_problem, graph_problem, moved, with_fitted
 from .options import Options
-from .partial import ONE_SIDED_SCALE, align_one_sided
+from .partial import ONE_SIDED_SCALE, align_one_sided, below_rim
 from .rigid_stage import side_hypotheses, working_frame
 
 ONE_SIDED_POSES = 8                   # one-sided scans: rigid poses refined and ranked by the
@@ -19,6 +19,8 @@ ONE_SIDED_POSES = 8                   # one-sided scans: rigid poses refined and
 PRUNE_BENDING = 2.5                   # one-sided scans: a pose bending this many times the least
                                       # after the first stiff stage is not ranked further (of 57
                                       # soles' winners the most was 1.8; about 2-3 of 8 go on)
+RIM_MIN_SEEN = 0.05                   # one-sided scans: below this share of the template short of
+                                      # the rim (a sliver of a sole), the whole template is fitted
 BENDING_SIDE = 0.25                   # one-sided scans: the other side bending this much more
                                       # (relative) is a side score of 1
 
@@ -58,7 +60,8 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
         p = graph_problem(Vw, Fw, target, opts, copy.deepcopy(rng_fit), lambda f, st: None, timings,
                           True)
         graph_s += timings["graph"]
-        poses.append(dict(mirrored=mirrored, T=T, Vw=Vw, Lw=Lw, target=target, problem=p, state=None))
+        poses.append(dict(mirrored=mirrored, T=T, Vw=Vw, Lw=Lw, Fw=Fw, Xw=Xw, target=target,
+                          problem=p, state=None))
     alive = list(range(n))
     for s in range(n_stiff):
         for k, i in enumerate(alive):
@@ -76,8 +79,18 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
     bend = best["state"][2].bending
     other = [poses[i]["state"][2].bending for i in alive if poses[i]["mirrored"] != best["mirrored"]]
     margin = (other[0] / bend - 1.0) / BENDING_SIDE if other and opts.side == "auto" else float("nan")
-    R, Tn, tr = fit_problem(best["problem"], best["Vw"], best["target"], opts,
+    p = best["problem"]
+    seen = None if opts.rim_band is None else below_rim(best["Vw"], best["Xw"], opts.rim_band)
+    if seen is not None and seen.mean() >= RIM_MIN_SEEN:
+        # the softer stages fit the template only short of the scan's open rim: pulled to the
+        # rim, the template's walls there sank into the slab (3 cm soles 9.41 -> 7.6-8.0 mm);
+        # the ranking above keeps every point (with the band it took one sole to a wrong pose)
+        p = with_fitted(p.graph, best["Vw"], best["Fw"], best["target"], opts,
+                        copy.deepcopy(rng_fit), True, seen, coarse_points=False)
+    R, Tn, tr = fit_problem(p, best["Vw"], best["target"], opts,
                             lambda f, st: report(0.5 + 0.45 * f, st), first=n_stiff, start=best["state"])
     timings["graph"], timings["nonrigid"] = graph_s, time.perf_counter() - t - graph_s
+    # moved by the same graph either way; the ranking's points (all of the template) are what
+    # the coverage and residual diagnostics describe, as for any other scan
     return ((*moved(best["problem"], best["Vw"], best["Lw"], R, Tn), tr, best["target"]), best["T"],
             best["mirrored"], margin)

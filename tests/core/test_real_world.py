@@ -200,6 +200,40 @@ def test_a_sole_gets_its_side_from_the_pose_that_bends_the_template_least(templa
     assert old.side == "mirrored" and old.bending > r.bending            # 0.120 against 0.098
 
 
+def test_a_sole_is_fitted_short_of_its_open_rim(template_5k, standard_dir):
+    """case_026's bottom 3 cm (a plantar scan). Fitted over the whole template, its walls just
+    under the scan's open rim were pulled onto the rim and sank into the slab (12.1 mm); with
+    the softer stages' data terms short of the rim by rim_band of the slab (the default),
+    9.5 mm, and the fit's overall map no longer squashes the template (its smallest singular
+    value 0.86 before, 1.00 now). The pose stays that of before."""
+    V, F, lm = template_5k
+    X, truth = sole_only(standard_dir, "case_026", lm)
+    new = predict_landmarks(V, lm, X, template_faces=F)
+    old = predict_landmarks(V, lm, X, template_faces=F, rim_band=None)
+    e_new, e_old = (landmark_error(r.landmarks, truth, 1000.0)[0] for r in (new, old))
+    assert new.side == old.side == "same"
+    assert e_new < 11.0 and e_new < e_old - 1.5
+    assert min(old.stretch) < 0.9 and 0.95 < min(new.stretch)
+
+
+def test_below_rim_keeps_the_template_short_of_the_slabs_far_face():
+    """A 10 x 4 x 1 slab of scan points and a 10 x 4 x 6 box of template points standing on
+    it: the template counts as seen up to (1 - band) of the slab's thickness above its floor,
+    whichever way the slab's thin axis points, and all of it for a band of 0 up to the rim."""
+    from footlandmarks.core.partial import below_rim
+    rng = np.random.default_rng(3)
+    X = rng.uniform([0, 0, 0], [10, 4, 1], (4000, 3))
+    Y = rng.uniform([0, 0, 0], [10, 4, 6], (6000, 3))
+    for flip in (1.0, -1.0):
+        Xf, Yf = X * [1, 1, flip], Y * [1, 1, flip]
+        seen = below_rim(Yf, Xf, 0.3)
+        h = Y[:, 2]
+        assert np.all(seen[h < 0.65]) and not np.any(seen[h > 0.75])
+        rim = np.percentile(X[:, 2], 99.5)        # the slab's axis is a PCA's: not exactly z
+        everything = below_rim(Yf, Xf, 0.0)
+        assert np.all(everything[h < rim - 0.05]) and not np.any(everything[h > rim + 0.05])
+
+
 def test_dropping_poses_after_the_first_stiff_stage_keeps_the_sole_s_answer(template_5k,
                                                                             standard_dir,
                                                                             monkeypatch):
