@@ -42,8 +42,8 @@ from .pose_pick import one_sided_stage, pick_by_bending
 from .rigid import Affine, cpd_affine, icp_affine_symmetric
 from .rigid_stage import polish_index, rigid_stage, working_frame
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
-                           left_out, mask_of, on_whole, refuse_several_feet, thinned, two_parts,
-                           welded, worth_cropping)
+                           left_out, lid_kept, lid_warning, mask_of, on_whole, refuse_several_feet,
+                           thinned, two_parts, welded, worth_cropping)
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 from .winding import outward_inputs
 
@@ -260,6 +260,14 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             floor_share = 1.0 - float(keep.mean())
             X, FX, X_all, FX_all, idx_all, scan_normals = left_out(keep, X, FX, X_all, FX_all,
                                                                    idx_all, scan_normals)
+    lid_share = 0.0
+    flat_template = flatness(V)
+    if method == "graph" and opts.one_sided == "auto":
+        keep = lid_kept(X, FX, flat_template)
+        if keep is not None:
+            lid_share = 1.0 - float(keep.mean())
+            X, FX, X_all, FX_all, idx_all, scan_normals = left_out(keep, X, FX, X_all, FX_all,
+                                                                   idx_all, scan_normals)
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -267,7 +275,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
 
     t_rigid = time.perf_counter()          # "rigid": the pose, with a leg's search and the cut rounds
     report(0.0, "rigid alignment")
-    flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
+    flat = (flatness(X), flat_template)                # scan, template: a sole-only scan is flat
     seems_one_sided = looks_one_sided(X, flat[1])
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and seems_one_sided))
@@ -390,6 +398,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                          seems_one_sided)
     if floor_share:
         warnings.insert(0, floor_warning(floor_share))
+    if lid_share:
+        warnings.insert(0, lid_warning(lid_share))
     warnings[:0] = winding_warnings
     if cut is not None:
         warnings.insert(0, cut_warning(cut, capped))

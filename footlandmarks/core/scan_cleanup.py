@@ -2,9 +2,10 @@
 
 The same point twice (merged: split mesh vertices, a triangle soup, points written twice),
 more points than the registration needs (a dense scan is thinned to a uniform subset), a
-floor it caught (left out), a second foot apart from the first (separate parts: refused,
-unless predict_landmarks can register both, core.two_feet), more leg than the template has
-(found here, cropped by the api, which restarts the fit). Each threshold was
+floor it caught (left out), a flat lid closing a sole-only scan (left out), a second foot
+apart from the first (separate parts: refused, unless predict_landmarks can register both,
+core.two_feet), more leg than the template has (found here, cropped by the api, which
+restarts the fit). Each threshold was
 measured against the standard and hard footbench suites and the real scans (none of them
 triggers any of this) and against the defects of tools/scan_defects.py
 (docs/method-notes.md, docs/benchmarks.md "Scanner defects").
@@ -15,10 +16,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import SeveralPartsError
-from .geometry import (beyond_footprint, faces_within, floor_plane, median_spacing, separate_parts,
-                       subsample, vertex_normals)
+from .geometry import (beyond_footprint, faces_within, floor_plane, median_spacing, pca_frame,
+                       point_cloud_normals, separate_parts, subsample, vertex_normals)
 from .measurements import FRAME_NEEDS, foot_frame
-from .partial import flatness, looks_flat, principal_extents
+from .partial import ONE_SIDED_GAP, flatness, looks_flat, open_gap, principal_extents
 
 CROP_MARGIN = 0.08                    # scan points this far (template lengths, ~2 cm) above the
                                       # template's top are a leg the template lacks ...
@@ -30,6 +31,13 @@ FLOOR_MARGIN = 4.0                    # farther than this from the foot's footpr
 FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
 SEPARATE_GAP = 8.0                    # scan parts farther apart than this many point spacings,
 SEPARATE_SHARE = 0.25                 # each holding this share of the points, are separate feet
+LID_BAND = 1.5                        # a closed sole's lid: the points within this many spacings
+LID_SHARE = 0.1                       # of a plane at one face of a flat scan, at least this share
+                                      # of its points,
+LID_FLAT = 0.2                        # half of them within this share of the band of the plane,
+LID_FILL = 0.8                        # over this share of the footprint (a 3 cm sole's open rim
+                                      # and contact patches fill 26-71 %, its lid 95-100 %);
+LID_FACING = 0.94                     # of those, the ones facing along the plane (20 degrees) go
 SOLE_PART_LENGTH = 0.6                # in a sole-only scan, a part this long (of the whole scan's
                                       # length) is a sole, not a heel or ball patch
 
@@ -97,6 +105,58 @@ def floor_kept(X, V, rng):
     # foot, and the toes slid into it (toes 2-4 30 mm off on one case; 10 cases with a
     # dense floor: 3.83 -> 2.94 mm mean, worst 11.0 -> 3.9)
     return ~beyond_footprint(X, *plane, thickness, 0.0)
+
+
+def lid_kept(X, FX, flat_template: float):
+    """Which scan points (X, faces FX or None) to keep when a sole-only scan came closed by a
+    flat lid (a plantar scan made watertight; flat_template: partial.flatness of the
+    template): a scan flat like a sole with a plane at one face of its thin axis that holds
+    LID_SHARE of its points and covers LID_FILL of its footprint (a sole's open rim is a ring,
+    its contact patches lie under the heel and the ball), and an open tray without it
+    (partial.open_gap). None when there is none. Closed, a 3 cm sole took the
+    whole-template path, or the one-sided one with its lid: 40 standard cases 25.96 / 9.63 mm,
+    12 failures; with the lid found and left out 8.69 / 6.57, 4 (open: 7.80 / 5.62, 1)."""
+    if len(X) < 200 or not looks_flat(flatness(X), flat_template):
+        return None
+    P = X[::max(1, len(X) // 5000)]
+    band = LID_BAND * median_spacing(cKDTree(P), P) * np.sqrt(len(P) / len(X))
+    _, E, _ = pca_frame(X)
+    h = X @ E[:, 2]
+    for face in (np.percentile(h, 99.9), np.percentile(h, 0.1)):
+        # a plane through the points near that face (the thin axis is a PCA's, a little off
+        # the lid's normal), then the points within the band of it
+        near = np.abs(h - face) <= 3.0 * band
+        if near.sum() < 3:
+            continue
+        c = X[near].mean(axis=0)
+        n = np.linalg.svd(X[near] - c, full_matrices=False)[2][2]
+        d = np.abs((X - c) @ n)
+        on = d <= band
+        # flat, not just low: a 2 cm sole's own bottom fills as much of its footprint, but
+        # curves through the band (half of it) where a lid lies in it to the scanner's noise
+        if (~on).sum() < 200:             # nothing left of a sole to register (a flat patch)
+            continue
+        if (on.mean() >= LID_SHARE and np.median(d[on]) <= LID_FLAT * band
+                and _fills(X[on], X, E, 4.0 * band) >= LID_FILL and open_gap(X[~on]) > ONE_SIDED_GAP):
+            # found with the band, but left out only where facing along the plane: the band
+            # also holds the walls' top few mm (a quarter of a 3 cm sole's points), some of
+            # them on the lid's plane to 0.1 mm, and without them the sole took wrong poses
+            N = vertex_normals(X, FX) if FX is not None and len(FX) else point_cloud_normals(X)
+            return ~(on & (np.abs(N @ n) >= LID_FACING))
+    return None
+
+
+def _fills(Q, X, E, cell):
+    """The share of X's footprint (its cells of size cell in the plane of E's first two axes)
+    that Q's points occupy."""
+    def cells(P):
+        return {tuple(k) for k in np.floor((P @ E[:, :2]) / cell).astype(np.int64)}
+    return len(cells(Q)) / max(len(cells(X)), 1)
+
+
+def lid_warning(share):
+    return (f"a flat lid closing the sole-only scan ({100 * share:.0f}% of its points) was left "
+            "out")
 
 
 def floor_warning(share):

@@ -216,6 +216,42 @@ def test_a_sole_is_fitted_short_of_its_open_rim(template_5k, standard_dir):
     assert min(old.stretch) < 0.9 and 0.95 < min(new.stretch)
 
 
+@pytest.mark.parametrize("cid", ["case_000", "case_005"])
+def test_a_sole_closed_by_a_flat_lid_loses_the_lid_and_nothing_else(template_5k, standard_dir, cid):
+    """The bottom 3 cm of a case, closed at the cut by a flat lid (cut_ankle's cap; a plantar
+    scan made watertight): lid_kept leaves the lid out (all but a few points of its outline,
+    and of the walls only points of their top few mm); the same sole left open, and the whole
+    foot, keep everything."""
+    from footlandmarks.core.partial import flatness
+    from footlandmarks.core.scan_cleanup import lid_kept
+    from footlandmarks.scan_defects import upright
+    V, _, lm = template_5k
+    V = flatness(V)                                   # what lid_kept needs of the template
+    m, truth = load_case(standard_dir, cid)
+    P, FP = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.03, cap=True)
+    z = upright(P, truth["landmarks"], lm)[0][:, 2]
+    lid = z > z.max() - 1e-6
+    keep = lid_kept(P, FP, V)
+    assert keep is not None and (keep & lid).sum() <= 0.03 * lid.sum()      # its outline may stay
+    assert (~keep & ~lid).sum() <= 0.15 * (~lid).sum()                      # the walls' very top
+    assert not np.any(~keep & (z < z.max() - 0.006))
+    opened, FO = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.03, cap=False)
+    assert lid_kept(opened, FO, V) is None and lid_kept(m.vertices, m.faces, V) is None
+
+
+def test_a_sole_closed_by_a_flat_lid_is_registered_as_a_sole(template_5k, standard_dir):
+    """case_001's bottom 3 cm closed by a lid: registered with its lid, as a whole foot, it
+    was 14.1 mm off; without it, as a sole, 10.3 mm (the same sole left open: 10.0), with a
+    warning that says so and the lid among the points left out."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_001")
+    P, FP = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.03, cap=True)
+    r = predict_landmarks(V, lm, P, template_faces=F, target_faces=FP)
+    assert any("flat lid" in w for w in r.warnings) and any("one-sided" in w for w in r.warnings)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 11.5
+    assert r.scan_kept is not None and 0.5 < 1.0 - r.scan_kept.mean() < 0.95
+
+
 def test_below_rim_keeps_the_template_short_of_the_slabs_far_face():
     """A 10 x 4 x 1 slab of scan points and a 10 x 4 x 6 box of template points standing on
     it: the template counts as seen up to (1 - band) of the slab's thickness above its floor,
