@@ -79,8 +79,8 @@ class Options:
     rim_band: float | None = 0.3      # one-sided scans, with pick_by_bending: after the stiff
                                       # stages the data terms see the template only up to this
                                       # share of the scan's thickness short of its open rim
-                                      # (core.partial.below_rim; None: all of it). 3 cm soles:
-                                      # 9.41 -> 7.6-8.0 mm mean (docs/method-notes.md)
+                                      # (core.partial.below_rim; None: all of it). 40 3 cm soles:
+                                      # 9.41 -> 7.80 mm mean (docs/method-notes.md)
     n_roll: int = 4                   # start rotations about the long axis (x2 for the flip)
     # --- output
     snap_landmarks: bool = False      # project each landmark onto the scan surface

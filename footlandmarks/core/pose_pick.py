@@ -83,7 +83,7 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
     seen = None if opts.rim_band is None else below_rim(best["Vw"], best["Xw"], opts.rim_band)
     if seen is not None and seen.mean() >= RIM_MIN_SEEN:
         # the softer stages fit the template only short of the scan's open rim: pulled to the
-        # rim, the template's walls there sank into the slab (3 cm soles 9.41 -> 7.6-8.0 mm);
+        # rim, the template's walls there sank into the slab (40 3 cm soles 9.41 -> 7.80 mm mean);
         # the ranking above keeps every point (with the band it took one sole to a wrong pose)
         p = with_fitted(p.graph, best["Vw"], best["Fw"], best["target"], opts,
                         copy.deepcopy(rng_fit), True, seen, coarse_points=False)
