@@ -261,13 +261,14 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             X, FX, X_all, FX_all, idx_all, scan_normals = left_out(keep, X, FX, X_all, FX_all,
                                                                    idx_all, scan_normals)
     lid_share = 0.0
-    flat_template = flatness(V)
+    flat = (flatness(X), flatness(V))                  # scan, template: a sole-only scan is flat
     if method == "graph" and opts.one_sided == "auto":
-        keep = lid_kept(X, FX, flat_template)
+        keep = lid_kept(X, FX, flat)
         if keep is not None:
             lid_share = 1.0 - float(keep.mean())
             X, FX, X_all, FX_all, idx_all, scan_normals = left_out(keep, X, FX, X_all, FX_all,
                                                                    idx_all, scan_normals)
+            flat = (flatness(X), flat[1])
     timings = {}
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
@@ -275,7 +276,6 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
 
     t_rigid = time.perf_counter()          # "rigid": the pose, with a leg's search and the cut rounds
     report(0.0, "rigid alignment")
-    flat = (flatness(X), flat_template)                # scan, template: a sole-only scan is flat
     seems_one_sided = looks_one_sided(X, flat[1])
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and seems_one_sided))

@@ -107,16 +107,16 @@ def floor_kept(X, V, rng):
     return ~beyond_footprint(X, *plane, thickness, 0.0)
 
 
-def lid_kept(X, FX, flat_template: float):
+def lid_kept(X, FX, flat):
     """Which scan points (X, faces FX or None) to keep when a sole-only scan came closed by a
-    flat lid (a plantar scan made watertight; flat_template: partial.flatness of the
+    flat lid (a plantar scan made watertight; flat: partial.flatness of the scan and of the
     template): a scan flat like a sole with a plane at one face of its thin axis that holds
     LID_SHARE of its points and covers LID_FILL of its footprint (a sole's open rim is a ring,
     its contact patches lie under the heel and the ball), and an open tray without it
     (partial.open_gap). None when there is none. Closed, a 3 cm sole took the
     whole-template path, or the one-sided one with its lid: 40 standard cases 25.96 / 9.63 mm,
     12 failures; with the lid found and left out 8.69 / 6.57, 4 (open: 7.80 / 5.62, 1)."""
-    if len(X) < 200 or not looks_flat(flatness(X), flat_template):
+    if len(X) < 200 or not looks_flat(*flat):
         return None
     P = X[::max(1, len(X) // 5000)]
     band = LID_BAND * median_spacing(cKDTree(P), P) * np.sqrt(len(P) / len(X))
@@ -132,10 +132,10 @@ def lid_kept(X, FX, flat_template: float):
         n = np.linalg.svd(X[near] - c, full_matrices=False)[2][2]
         d = np.abs((X - c) @ n)
         on = d <= band
-        # flat, not just low: a 2 cm sole's own bottom fills as much of its footprint, but
-        # curves through the band (half of it) where a lid lies in it to the scanner's noise
         if (~on).sum() < 200:             # nothing left of a sole to register (a flat patch)
             continue
+        # flat, not just low: a 2 cm sole's own bottom fills as much of its footprint, but
+        # curves through the band (half of it) where a lid lies in it to the scanner's noise
         if (on.mean() >= LID_SHARE and np.median(d[on]) <= LID_FLAT * band
                 and _fills(X[on], X, E, 4.0 * band) >= LID_FILL and open_gap(X[~on]) > ONE_SIDED_GAP):
             # found with the band, but left out only where facing along the plane: the band

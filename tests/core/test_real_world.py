@@ -226,17 +226,18 @@ def test_a_sole_closed_by_a_flat_lid_loses_the_lid_and_nothing_else(template_5k,
     from footlandmarks.core.scan_cleanup import lid_kept
     from footlandmarks.scan_defects import upright
     V, _, lm = template_5k
-    V = flatness(V)                                   # what lid_kept needs of the template
+    flat_template = flatness(V)                       # what lid_kept needs of the template
     m, truth = load_case(standard_dir, cid)
     P, FP = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.03, cap=True)
     z = upright(P, truth["landmarks"], lm)[0][:, 2]
     lid = z > z.max() - 1e-6
-    keep = lid_kept(P, FP, V)
+    keep = lid_kept(P, FP, (flatness(P), flat_template))
     assert keep is not None and (keep & lid).sum() <= 0.03 * lid.sum()      # its outline may stay
     assert (~keep & ~lid).sum() <= 0.15 * (~lid).sum()                      # the walls' very top
     assert not np.any(~keep & (z < z.max() - 0.006))
     opened, FO = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.03, cap=False)
-    assert lid_kept(opened, FO, V) is None and lid_kept(m.vertices, m.faces, V) is None
+    assert lid_kept(opened, FO, (flatness(opened), flat_template)) is None
+    assert lid_kept(m.vertices, m.faces, (flatness(m.vertices), flat_template)) is None
 
 
 def test_a_sole_closed_by_a_flat_lid_is_registered_as_a_sole(template_5k, standard_dir):
