@@ -577,7 +577,9 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
         normals=None if s.normals is None else s.normals @ s.T.R)
     if method == "graph" and opts.skip_open_edge and graph_fit is None:
-        fitted = mark_open_edge(s, Vw, Xw, target, fitted)
+        # the template's up in the working frame (the normalised frame turns nothing)
+        up = None if opts.template_up is None else M @ np.asarray(opts.template_up, float)
+        fitted = mark_open_edge(s, Vw, Xw, target, fitted, Fw, up)
     A4 = None
     energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
     Y, LY = Vw, Lw

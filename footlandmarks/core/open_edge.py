@@ -8,45 +8,76 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .correspondences import TargetSurface
-from .geometry import median_spacing, open_edge_extents, open_edge_vertices
+from .rigid import weighted_similarity
+from .geometry import median_spacing, open_edge_extents, open_edge_vertices, vertex_normals
 
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
                        # (template lengths, ~1 cm) is the cut's rim, not a part the scanner missed
 MAX_EDGE_SHARE = 0.5   # more of the scan on an edge is a triangle soup: no edge is known
 RIM_EXTENT = 0.5       # an open edge this wide (template lengths, ~13 cm) is a sole's rim (1.1-1.2),
                        # not a hole's (3 cm radius at the heel: 0.31; 6 mm: 0.12-0.16)
+VISIBLE_QUANTILE = 10  # a scan open below: the scanner's lowest view is this percentile of the
+                       # rim's faces' tilt (their normals' up part; 17 and 0 degrees below level
+                       # taken away: -0.26..-0.34, -0.03..-0.09), and the template turned further
+FLOOR_AGREE = 0.4      # down is what it lacks, where this share of the template beyond the edge
+                       # is turned so (a sole gone: 0.49-0.76; a side or the toes: 0.01-0.26)
 MIN_SEEN = 0.2         # the template beyond an open edge is left out of the fit only while this
                        # much of it stays (sole-less scans keep 60-75 %)
 
 
-def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted):
+def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
     """Set target.edge (the pairs onto it are dropped in every ICP iteration) and return the
-    template vertices the data terms see: fitted (None: all) less those beyond the edge.
+    template vertices the data terms see: fitted (None: all) less those beyond the edge, or,
+    where the scan's open edge includes a sole's long rim and the template's faces Fw and up
+    (Options.template_up, in the working frame) are known, less those turned further down
+    than the rim (visible_past_rim).
     s: the pose and the scan as then fitted (api._ScanPose: X, FX, X_all, FX_all, cut)."""
     target.edge = scan_edge(s.X, s.FX, s.X_all, s.FX_all)
     if target.edge is not None and s.cut is not None:
-        # a cut's own rim stays: the template above the cut is left out already, and the
-        # pairs onto the rim hold the kept template's top to it (without this, 8 cm cuts
-        # scored 0.03-0.09 mm worse). The rim: the edge whose nearest template vertex is
-        # left out or within RIM_BAND of one that is.
-        kept = s.cut.template_kept
-        near_cut = ~kept
-        near_cut[kept] = cKDTree(Vw[~kept]).query(Vw[kept])[0] < RIM_BAND
-        on = np.flatnonzero(target.edge)
-        target.edge[on[near_cut[cKDTree(Vw).query(Xw[on])[1]]]] = False
-        target.edge = target.edge if target.edge.any() else None
+        target.edge = _without_cut_rim(target.edge, Xw, Vw, s.cut.template_kept)
     if target.edge is None:
         return fitted
+    rim_mesh = None                      # (points, faces, rim) of the mesh the rim is read on
     if s.FX is not None:
         # only a long edge pulls (a sole's rim: a hole's rim pulling as hard cost 0.1-0.3 mm)
         target.rim = target.edge & (open_edge_extents(Xw, s.FX) > RIM_EXTENT)
         target.rim = target.rim if target.rim.any() else None
+        rim_mesh = None if target.rim is None else (Xw, s.FX, target.rim)
+    elif s.FX_all is not None and s.X_all is not s.X and Fw is not None and up is not None:
+        # a dense mesh thinned to points (max_scan_points): its rim is the whole mesh's, brought
+        # into the working frame by the similarity that took the subset there
+        Xa = weighted_similarity(s.X, Xw).apply(s.X_all)
+        edge = open_edge_vertices(len(Xa), s.FX_all)
+        if s.cut is not None:
+            edge = _without_cut_rim(edge, Xa, Vw, s.cut.template_kept)
+        rim = None if edge is None else edge & (open_edge_extents(Xa, s.FX_all) > RIM_EXTENT)
+        rim_mesh = (Xa, s.FX_all, rim) if rim is not None and rim.any() else None
     # the template beyond the scan's open edge (closest scan point on it) is left out of the
     # affine and the graph's data terms from the start: the scanner never saw it
     seen = ~target.edge[target.tree.query(Vw)[1]]
+    if rim_mesh is not None and Fw is not None and up is not None and not seen.all():
+        vis = visible_past_rim(Vw, Fw, *rim_mesh, up)
+        # where the part beyond the edge is the part turned down past the rim (a scan open
+        # below, as a floor leaves it: 49-76 % of it), the normals say better what the scan
+        # lacks; a side or the toes gone share 1-26 % with it, and keep the edge's answer
+        if vis is not None and (~vis[~seen]).mean() >= FLOOR_AGREE:
+            seen = vis
     if fitted is not None:
         seen &= fitted
     return seen if seen.mean() >= MIN_SEEN else fitted   # a patch of a foot: the pairs' skip only
+
+
+def _without_cut_rim(edge, Xw, Vw, kept):
+    """The open edge less a cut's own rim, or None when nothing is left. The template above the
+    cut is left out already, and the pairs onto the rim hold the kept template's top to it
+    (without this, 8 cm cuts scored 0.03-0.09 mm worse). The cut's rim: the edge whose nearest
+    template vertex is one the cut left out (not kept), or within RIM_BAND of one."""
+    near_cut = ~kept
+    near_cut[kept] = cKDTree(Vw[~kept]).query(Vw[kept])[0] < RIM_BAND
+    on = np.flatnonzero(edge)
+    edge = edge.copy()
+    edge[on[near_cut[cKDTree(Vw).query(Xw[on])[1]]]] = False
+    return edge if edge.any() else None
 
 
 def scan_edge(X, FX, X_all, FX_all):
@@ -68,3 +99,26 @@ def scan_edge(X, FX, X_all, FX_all):
     # a triangle soup (an STL whose triangles share no vertices) has every vertex on an edge:
     # no edge is known then (a scan without its sole has 12-16 % of its vertices on it)
     return edge if edge.any() and edge.mean() <= MAX_EDGE_SHARE else None
+
+
+def visible_past_rim(Vw, Fw, Xw, FX, rim, up):
+    """Which template vertices face no further down than the scan's rim does, or None where
+    the rim has no faces to tell.
+
+    A foot standing on a floor, scanned from above and around, shows nothing turned further
+    down than the scanner's lowest view, and its mesh ends there in a long rim round the sole.
+    Which of the template's points the scan lacks is then a matter of their normals, not of
+    where the rough rigid pose puts them: by closest points onto the edge the template sat
+    12-16 mm too high there and its unseen heel slid up the walls (heel and lower heel 14 and
+    17 mm off with nothing facing down seen). The scanner's limit is read off the scan: the
+    VISIBLE_QUANTILE percentile of the rim's faces' normals along up (17 and 0 degrees below
+    level taken away: -0.26..-0.34 and -0.03..-0.09). up: the template's up in the working
+    frame, where template (Vw, outward faces Fw) and scan (Xw, FX) lie over each other."""
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    touching = rim[FX].any(axis=1)
+    fn = np.cross(Xw[FX[touching, 1]] - Xw[FX[touching, 0]], Xw[FX[touching, 2]] - Xw[FX[touching, 0]])
+    length = np.linalg.norm(fn, axis=1)
+    if not (length > 0).any():
+        return None
+    tilt = (fn[length > 0] @ up) / length[length > 0]
+    return vertex_normals(Vw, Fw) @ up > float(np.percentile(tilt, VISIBLE_QUANTILE))

@@ -44,6 +44,12 @@ class Options:
     skip_open_edge: bool = True       # a mesh scan with an open edge (a sole or patch the scanner
                                       # never saw): template points whose closest scan point is
                                       # on that edge pair with nothing (ours)
+    template_up: tuple | None = (0.0, 0.0, 1.0)   # which way is up in the template's own coordinates
+                                      # (the floor below it: Blender's Z; FIND's template). A mesh
+                                      # scan open round its sole (seen from above only): the
+                                      # template faces turned down more steeply than the scan's rim
+                                      # are left out of the fit (None: the open edge's closest-
+                                      # point test alone). 12 sole-less meshes: 6.60 -> 4.68 mm
     # --- initial alignment
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
                                       # "same" as the template (paper), or "mirrored"
@@ -129,6 +135,9 @@ class Options:
 
     def validate(self) -> "Options":
         """self, or InputError listing every setting that is of the wrong kind or out of range."""
+        import math
+        import numbers
+
         from .errors import InputError
         problems = [f"{f.name} must be {_FIELD_TYPES[f.name].replace(' | ', ' or ')}, "
                     f"got {getattr(self, f.name)!r}"
@@ -177,6 +186,11 @@ class Options:
         if self.scale_bounds is not None and not (
                 len(self.scale_bounds) == 2 and 0 < self.scale_bounds[0] < self.scale_bounds[1]):
             problems.append("scale_bounds must be None or (low, high) with 0 < low < high")
+        if self.template_up is not None and not (
+                len(self.template_up) == 3
+                and all(isinstance(a, numbers.Real) and math.isfinite(a) for a in self.template_up)
+                and any(a != 0 for a in self.template_up)):
+            problems.append("template_up must be None or a direction (x, y, z), not all zero")
         if self.affine_iterations < 1:
             problems.append("affine_iterations must be at least 1")
         if self.cpd_points < 50:

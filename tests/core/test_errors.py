@@ -88,6 +88,9 @@ def test_bad_options_and_method(good):
         predict_landmarks(V, lm, V, affine_iterations=0)
     with pytest.raises(InputError, match="max_scan_points"):
         predict_landmarks(V, lm, V, max_scan_points=5)
+    for up in [(0, 0, 0), (0, 1), (0, float("nan"), 1), ("z", 0, 1)]:
+        with pytest.raises(InputError, match="template_up must be None or a direction"):
+            predict_landmarks(V, lm, V, template_up=up)
 
 
 def test_a_misspelt_or_mistyped_option_is_named(good):
@@ -109,7 +112,7 @@ def test_a_misspelt_or_mistyped_option_is_named(good):
             predict_landmarks(V, lm, V, **bad)
     # what scripts and Blender's properties hand in is accepted as it is
     Options(n_nodes=np.int64(150), alpha=np.float32(2000), tol=1, robust=1, skip_open_edge=np.True_,
-            stiffness_schedule=[0.1, 1.0], max_fit_points=None).validate()
+            stiffness_schedule=[0.1, 1.0], max_fit_points=None, template_up=[0, np.float32(1), 0]).validate()
 
 
 def test_errors_are_value_errors_with_one_base_class():

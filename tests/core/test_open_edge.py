@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from footlandmarks.core import Options, predict_landmarks
-from footlandmarks.core.open_edge import scan_edge
+from footlandmarks.core.open_edge import scan_edge, visible_past_rim
 from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
-from footlandmarks.core.geometry import faces_within, open_edge_extents, open_edge_vertices
+from footlandmarks.core.geometry import (faces_within, open_edge_extents, open_edge_vertices, rotation_about,
+                                         vertex_normals)
 from footlandmarks.core.landmarks import landmark_error
 from footlandmarks.scan_defects import cut_ankle, without_sole
 from tests.conftest import load_case
@@ -95,8 +96,10 @@ def soleless(template_5k, standard_dir):
 def test_a_scan_missing_its_sole_keeps_the_sole_where_the_foot_has_it(template_5k, soleless,
                                                                       max_scan_points):
     """Before, the template's sole rose into the foot (6.9 mm over twelve such cases, the
-    lowest heel point 15-21 mm off, up); now 3.7 (case_005: 7.1 -> 3.7). 3000: the scan
-    thinned to a subset, which keeps only some of the edge's vertices."""
+    lowest heel point 15-21 mm off, up); with the edge's pairs skipped and the template
+    beyond it left out 3.7 (case_005: 7.1 -> 3.6), with the template turned down past the
+    rim left out instead 3.8 (its lower heel 5.6 -> 3.3 mm; 20 such meshes 3.62 -> 3.43).
+    3000: the scan thinned to a subset, which keeps only some of the edge's vertices."""
     V, F, lm = template_5k
     X, FX, truth = soleless
     opts = Options(max_scan_points=max_scan_points)
@@ -108,7 +111,8 @@ def test_a_scan_missing_its_sole_keeps_the_sole_where_the_foot_has_it(template_5
 
 def test_a_scan_cut_at_the_ankle_and_missing_its_sole_keeps_its_sole(template_5k, standard_dir):
     """The usual phone scan: open at 10 cm and no sole. The cut's rim is the cut handling's
-    (not skipped); the rest of the edge is. case_005: 6.35 mm before, 4.05 now."""
+    (not skipped); the rest of the edge is. case_005: 6.35 mm before, 3.67 with the edge's
+    test, 3.21 with the template turned down past the rim left out."""
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, "case_005")
     X, FX = cut_ankle(m.vertices, m.faces, truth["landmarks"], lm, 0.10, cap=False)
@@ -116,6 +120,55 @@ def test_a_scan_cut_at_the_ankle_and_missing_its_sole_keeps_its_sole(template_5k
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.5
     assert any("cut lower at the ankle" in w for w in r.warnings)
+
+
+def sphere_mesh(n, seed):
+    """A unit sphere of n random vertices, triangulated, faces outward."""
+    from scipy.spatial import ConvexHull
+    P = np.random.default_rng(seed).normal(size=(n, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    F = ConvexHull(P).simplices
+    inward = np.einsum("ij,ij->i", np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), P[F].mean(axis=1)) < 0
+    F[inward] = F[inward][:, ::-1]
+    return P, F
+
+
+@pytest.mark.parametrize("limit", [-0.3, 0.0])
+def test_what_a_scanner_from_above_saw_is_read_off_the_scans_rim(limit):
+    """A sphere scanned from above, down to `limit` (its normals' up part; 17 degrees below
+    level, and level): the scan ends in a rim there, and of another sphere lying over it the
+    vertices facing no further down than the rim are the ones the scanner could have seen.
+    In any frame: up is given, the limit is the rim's."""
+    R = rotation_about(np.array([1.0, 2.0, 0.5]), 0.7)
+    up = R @ np.array([0.0, 0.0, 1.0])
+    P, F = sphere_mesh(6000, 0)
+    keep = P[:, 2] > limit
+    X, FX = P[keep] @ R.T, faces_within(F, keep)
+    V, FV = sphere_mesh(3000, 1)
+    V = 1.02 * V @ R.T                   # the template: another sampling, a little larger
+    vis = visible_past_rim(V, FV, X, FX, open_edge_vertices(len(X), FX), up)
+    truth = vertex_normals(V, FV) @ up > limit
+    assert (vis == truth).mean() > 0.97
+    assert abs(vis.mean() - (1.0 - limit) / 2.0) < 0.03     # the sphere's share above the limit
+
+
+@pytest.mark.parametrize("max_scan_points", [50000, 2000])
+def test_a_scan_with_nothing_facing_down_keeps_the_heel_down(template_5k, standard_dir, max_scan_points):
+    """A foot standing on a floor, scanned from above: nothing facing down seen (44 % of the
+    vertices gone, the rim at the heel's widest). Which of the template the scan lacks comes
+    from the template's normals against the rim's (Options.template_up): case_011 7.34 ->
+    3.98 mm, heel 14.5 -> 6.1 (12 such meshes 6.60 -> 4.68); thinned to 2000 points, its rim
+    read on the whole mesh, 7.76 -> 4.81. With template_up=None, the closest-point edge test
+    alone, as before."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_011")
+    X, FX = without_sole(m.vertices, m.faces, truth["landmarks"], lm, facing_down=0.0)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, max_scan_points=max_scan_points)
+    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
+    assert err < 5.5 and per["heel"] < 10.0, per
+    if max_scan_points == 50000:
+        off = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, template_up=None)
+        assert landmark_error(off.landmarks, truth["landmarks"], 1000.0)[0] > 6.5
 
 
 def test_a_thinned_mesh_knows_its_open_edge_from_the_whole_mesh():
