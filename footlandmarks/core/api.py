@@ -273,6 +273,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
 
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
     Vn, Ln, Xn = nt.apply(V), nt.apply(L), nx.apply(X)
+    up_template = template_up(opts, names, Ln, Vn)     # for a scan open below (core.open_edge)
 
     t_rigid = time.perf_counter()          # "rigid": the pose, with a leg's search and the cut rounds
     report(0.0, "rigid alignment")
@@ -356,7 +357,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     if seen:                                 # the first pose and at least one cut round's
         n = len(seen)
         each = [{} for _ in seen]            # the stages' seconds, summed over the poses below
-        fits = [_deformation(s, Vn, Ln, F, opts, method, False, None, [copy.deepcopy(r) for r in rngs],
+        fits = [_deformation(s, Vn, Ln, F, up_template, opts, method, False, None,
+                             [copy.deepcopy(r) for r in rngs],
                              lambda f, st, i=i: report(0.1 + 0.85 * (i + f) / n,
                                                        f"pose {i + 1} of {n}: {st}"),
                              each[i]) for i, s in enumerate(seen)]
@@ -371,7 +373,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                                                              scan_normals, opts, rng_surface, rng_fit,
                                                              report, timings)
             start = replace(start, T=T, mirrored=mirrored, margin=margin)
-        fit = _deformation(start, Vn, Ln, F, opts, method, one_sided, graph_fit, rngs, report, timings)
+        fit = _deformation(start, Vn, Ln, F, up_template, opts, method, one_sided, graph_fit, rngs, report,
+                           timings)
     # what the rest reads of the pose kept: the scan as then fitted, the pose, its cut
     X, FX, X_all, FX_all, idx_all = start.X, start.FX, start.X_all, start.FX_all, start.idx_all
     T, mirrored, margin, pose_score = start.T, start.mirrored, start.margin, start.pose_score
@@ -565,11 +568,28 @@ class _Deformation:
     A4: np.ndarray | None
 
 
-def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided: bool, graph_fit,
+def template_up(opts: Options, names, Ln, Vn):
+    """Options.template_up as a unit vector (the normalised frame turns nothing), or None. Where
+    the template's landmarks give its sole's frame (measurements.foot_frame) and that is more
+    than 60 degrees from it, the template does not stand on its xy plane (a Y-up file, say):
+    the landmarks' up then. (Within that, the given axis: the FIND template's z is 12 degrees
+    from its landmark frame, and z scored better on scans open below, docs/method-notes.md.)"""
+    if opts.template_up is None:
+        return None
+    up = np.asarray(opts.template_up, float)
+    up = up / np.linalg.norm(up)
+    if set(FRAME_NEEDS) <= set(names):
+        own = foot_frame(dict(zip(names, Ln)), Vn).up
+        if own @ up < 0.5:
+            return own
+    return up
+
+
+def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_sided: bool, graph_fit,
                  rngs, report, timings) -> _Deformation:
     """The affine stage and the graph's fit (or a baseline's) from the pose s; graph_fit: a
     one-sided scan's fit from pick_by_bending, already done. rngs: the surface, affine and
-    fit streams."""
+    fit streams. up: the template's (template_up), or None."""
     rng_surface, rng_affine, rng_fit = rngs
     M, Vw, Lw, Fw, Xw = working_frame(Vn, Ln, F, s.Xn, s.T, s.mirrored)
     fitted = None if s.cut is None else s.cut.template_kept     # template vertices in the data terms
@@ -577,9 +597,7 @@ def _deformation(s: _ScanPose, Vn, Ln, F, opts: Options, method: str, one_sided:
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
         normals=None if s.normals is None else s.normals @ s.T.R)
     if method == "graph" and opts.skip_open_edge and graph_fit is None:
-        # the template's up in the working frame (the normalised frame turns nothing)
-        up = None if opts.template_up is None else M @ np.asarray(opts.template_up, float)
-        fitted = mark_open_edge(s, Vw, Xw, target, fitted, Fw, up)
+        fitted = mark_open_edge(s, Vw, Xw, target, fitted, Fw, None if up is None else M @ up)
     A4 = None
     energy, trace, iterations, bending = float("nan"), [], 0, float("nan")
     Y, LY = Vw, Lw

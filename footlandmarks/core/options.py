@@ -49,7 +49,9 @@ class Options:
                                       # scan open round its sole (seen from above only): the
                                       # template faces turned down more steeply than the scan's rim
                                       # are left out of the fit (None: the open edge's closest-
-                                      # point test alone). 12 sole-less meshes: 6.60 -> 4.68 mm
+                                      # point test alone). 20 meshes with nothing facing down:
+                                      # 6.88 -> 4.80 mm. 60+ degrees from the up of the template's
+                                      # landmark frame: that up instead (api.template_up)
     # --- initial alignment
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
                                       # "same" as the template (paper), or "mirrored"

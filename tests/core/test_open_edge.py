@@ -128,7 +128,8 @@ def sphere_mesh(n, seed):
     P = np.random.default_rng(seed).normal(size=(n, 3))
     P /= np.linalg.norm(P, axis=1, keepdims=True)
     F = ConvexHull(P).simplices
-    inward = np.einsum("ij,ij->i", np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), P[F].mean(axis=1)) < 0
+    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    inward = np.einsum("ij,ij->i", fn, P[F].mean(axis=1)) < 0
     F[inward] = F[inward][:, ::-1]
     return P, F
 
@@ -169,6 +170,20 @@ def test_a_scan_with_nothing_facing_down_keeps_the_heel_down(template_5k, standa
     if max_scan_points == 50000:
         off = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, template_up=None)
         assert landmark_error(off.landmarks, truth["landmarks"], 1000.0)[0] > 6.5
+
+
+def test_a_template_lying_on_its_side_gets_its_up_from_its_landmarks(template_5k, standard_dir):
+    """The FIND template turned to stand along -y (a Y-up file): template_up's default z is then
+    90 degrees from the up of its landmarks' sole frame, which is taken instead (60 degrees or
+    more apart). case_011 with nothing facing down: 5.34 mm (4.45 with the right axis given,
+    7.55 with the edge's test alone)."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_011")
+    X, FX = without_sole(m.vertices, m.faces, truth["landmarks"], lm, facing_down=0.0)
+    R = rotation_about(np.array([1.0, 0.0, 0.0]), np.pi / 2)
+    V, lm = V @ R.T, {n: np.asarray(p) @ R.T for n, p in lm.items()}
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.5
 
 
 def test_a_thinned_mesh_knows_its_open_edge_from_the_whole_mesh():
