@@ -1,6 +1,7 @@
 """A mesh scan's open edge (no sole, a hole): the pairs onto it are dropped, the template
-beyond it is left out of the fit, and a sole's long rim pulls the template's lowest seen part
-down to it (docs/method-notes.md, "Scans with an open edge").
+beyond it is left out of the fit (where the scan is open below, the template turned further
+down than its rim), and a sole's long rim pulls the template's lowest seen part down to it
+(docs/method-notes.md, "Scans with an open edge").
 """
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .correspondences import TargetSurface
-from .rigid import weighted_similarity
 from .geometry import median_spacing, open_edge_extents, open_edge_vertices, vertex_normals
+from .rigid import weighted_similarity
 
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
                        # (template lengths, ~1 cm) is the cut's rim, not a part the scanner missed
