@@ -403,6 +403,44 @@ def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None)
     return _unit(N)
 
 
+def oriented_normals(X: np.ndarray, N: np.ndarray, k: int = 10) -> np.ndarray:
+    """N (unit normals of the points X, sides arbitrary) with consistent sides: each point takes
+    the side of its parent along a minimum spanning tree of the k-nearest-neighbour graph
+    weighted 1 - |n_i . n_j| (Hoppe et al. 1992: the tree follows the surface where normals
+    change least), each connected part started at its point farthest from the centroid,
+    facing away from it. Outward from the centroid alone turns the toes' tops down and the
+    arch inwards; an open scan (no sole) has no inside to tell from."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+    n = len(X)
+    N = np.array(N, float)
+    if n < 3:
+        return N
+    k = min(k, n - 1)
+    _, nb = cKDTree(X).query(X, k=k + 1)
+    rows, cols = np.repeat(np.arange(n), k), nb[:, 1:].ravel()
+    w = 1.0 - np.abs(np.einsum("ij,ij->i", N[rows], N[cols])) + 1e-9     # > 0: zero means no edge
+    G = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
+    tree = minimum_spanning_tree(G.maximum(G.T))
+    tree = tree + tree.T
+    parts, label = connected_components(tree, directed=False)
+    c = X.mean(axis=0)
+    for part in range(parts):
+        idx = np.flatnonzero(label == part)
+        root = idx[np.argmax(np.einsum("ij,ij->i", X[idx] - c, X[idx] - c))]
+        if N[root] @ (X[root] - c) < 0:
+            N[root] *= -1
+        order, parent = breadth_first_order(tree, root, directed=False)
+        # the side relative to the parent, as the points came (the parent's own side is
+        # settled before its children in breadth-first order)
+        same = np.einsum("ij,ij->i", N[order[1:]], N[parent[order[1:]]]) >= 0
+        sign = np.ones(n)
+        for v, keep in zip(order[1:], same):
+            sign[v] = sign[parent[v]] if keep else -sign[parent[v]]
+        N[idx] *= sign[idx, None]
+    return N
+
+
 def _unit(N: np.ndarray) -> np.ndarray:
     L = np.linalg.norm(N, axis=1, keepdims=True)
     return np.divide(N, L, out=np.zeros_like(N), where=L > 0)

@@ -1,7 +1,8 @@
 """A mesh scan's open edge (no sole, a hole): the pairs onto it are dropped, the template
 beyond it is left out of the fit (where the scan is open below, the template turned further
 down than its rim), and a sole's long rim pulls the template's lowest seen part down to it
-(docs/method-notes.md, "Scans with an open edge").
+(docs/method-notes.md, "Scans with an open edge"). Bare points have no edge, but a cloud open
+below is told by its normals, and loses the template turned further down than its lowest one.
 """
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .correspondences import TargetSurface
-from .geometry import median_spacing, open_edge_extents, open_edge_vertices, vertex_normals
+from .geometry import median_spacing, open_edge_extents, open_edge_vertices, oriented_normals, vertex_normals
 from .rigid import weighted_similarity
 
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
@@ -22,6 +23,12 @@ VISIBLE_QUANTILE = 10  # a scan open below: the scanner's lowest view is this pe
                        # taken away: -0.26..-0.34, -0.03..-0.09), and the template turned further
 FLOOR_AGREE = 0.4      # down is what it lacks, where this share of the template beyond the edge
                        # is turned so (a sole gone: 0.49-0.76; a side or the toes: 0.01-0.26)
+CLOUD_LOWEST = 2       # bare points: the scanner's lowest view is this percentile of the points'
+                       # normals' up part (17 and 0 degrees below level gone: -0.18..-0.30,
+CLOUD_UNSEEN = 0.15    # -0.11..+0.02; whole feet -0.9 and lower), used where the template turned
+                       # further down is this share of it or more (sole-less: 0.28-0.42)
+CLOUD_POINTS = 1500    # ... judged on about this many of the points,
+CLOUD_GAP = 4.0        # where the template's sole lies this many spacings from the scan
 MIN_SEEN = 0.2         # the template beyond an open edge is left out of the fit only while this
                        # much of it stays (sole-less scans keep 60-75 %)
 
@@ -37,6 +44,12 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
     if target.edge is not None and s.cut is not None:
         target.edge = _without_cut_rim(target.edge, Xw, Vw, s.cut.template_kept)
     if target.edge is None:
+        if s.FX is None and s.FX_all is None and Fw is not None and up is not None:
+            # bare points: no edge to know, but a cloud open below still lacks what faces down
+            vis = visible_past_lowest_normal(Vw, Fw, target, up)
+            if vis is not None:
+                seen = vis if fitted is None else vis & fitted
+                return seen if seen.mean() >= MIN_SEEN else fitted
         return fitted
     rim_mesh = None                      # (points, faces, rim) of the mesh the rim is read on
     if s.FX is not None:
@@ -123,3 +136,25 @@ def visible_past_rim(Vw, Fw, Xw, FX, rim, up):
         return None
     tilt = (fn[length > 0] @ up) / length[length > 0]
     return vertex_normals(Vw, Fw) @ up > float(np.percentile(tilt, VISIBLE_QUANTILE))
+
+
+def visible_past_lowest_normal(Vw, Fw, target: TargetSurface, up):
+    """visible_past_rim for bare points (target: the scan in the working frame): the scanner's
+    limit is the CLOUD_LOWEST percentile of the points' normals along up, their sides made
+    consistent first (geometry.oriented_normals: outward from the centroid, or the nearest
+    template normal at the rough rigid pose, turned 8-16 % of a sole-less cloud's normals down,
+    the toes' tops among them). None unless the template's sole (normals 45+ degrees down) lies
+    CLOUD_GAP spacings or more from the scan (median; whole feet 1.6-2.9, without their soles
+    5.2-9.6: the spanning tree's 10-20 ms are spent only then) and the template turned further
+    down than the limit is CLOUD_UNSEEN of it."""
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    NT = vertex_normals(Vw, Fw)
+    sole = NT @ up < -0.7
+    if not sole.any() or np.median(target.tree.query(Vw[sole])[0]) < CLOUD_GAP * target.spacing:
+        return None
+    # a stride subset tells the limit as well, at a fraction of the spanning tree's cost
+    every = max(1, len(target.points) // CLOUD_POINTS)
+    N = oriented_normals(target.points[::every], target.normals[::every])
+    limit = float(np.percentile(N @ up, CLOUD_LOWEST))
+    vis = NT @ up > limit
+    return vis if (~vis).mean() >= CLOUD_UNSEEN else None

@@ -45,13 +45,14 @@ class Options:
                                       # never saw): template points whose closest scan point is
                                       # on that edge pair with nothing (ours)
     template_up: tuple | None = (0.0, 0.0, 1.0)   # which way is up in the template's own coordinates
-                                      # (the floor below it: Blender's Z; FIND's template). A mesh
-                                      # scan open round its sole (seen from above only): the
-                                      # template faces turned down more steeply than the scan's rim
-                                      # are left out of the fit (None: the open edge's closest-
-                                      # point test alone). 20 meshes with nothing facing down:
-                                      # 6.88 -> 4.80 mm. 60+ degrees from the up of the template's
-                                      # landmark frame: that up instead (api.template_up)
+                                      # (the floor below it: Blender's Z; FIND's template). A scan
+                                      # open round its sole (seen from above only): the template
+                                      # turned down more steeply than the scan's rim (bare points:
+                                      # its lowest normal) is left out of the fit (None: a mesh's
+                                      # open-edge test alone). 20 scans with nothing facing down:
+                                      # meshes 6.88 -> 4.80 mm, bare points 11.16 -> 5.10. 60+ degrees
+                                      # from the up of the template's landmark frame: that up
+                                      # instead (api.template_up)
     # --- initial alignment
     side: str = "auto"                # "auto" (detect left/right by fitting the mirror too),
                                       # "same" as the template (paper), or "mirrored"

@@ -10,8 +10,8 @@ import pytest
 from footlandmarks.core import Options, predict_landmarks
 from footlandmarks.core.open_edge import scan_edge, visible_past_rim
 from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
-from footlandmarks.core.geometry import (faces_within, open_edge_extents, open_edge_vertices, rotation_about,
-                                         vertex_normals)
+from footlandmarks.core.geometry import (faces_within, open_edge_extents, open_edge_vertices, oriented_normals,
+                                         rotation_about, vertex_normals)
 from footlandmarks.core.landmarks import landmark_error
 from footlandmarks.scan_defects import cut_ankle, without_sole
 from tests.conftest import load_case
@@ -167,9 +167,10 @@ def test_a_scan_with_nothing_facing_down_keeps_the_heel_down(template_5k, standa
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, max_scan_points=max_scan_points)
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
     assert err < 5.5 and per["heel"] < 10.0, per
-    if max_scan_points == 50000:
+    if max_scan_points == 50000:                 # (with numpy 1.24: 3.09 against 5.92, heel 5.4 / 14.9)
         off = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, template_up=None)
-        assert landmark_error(off.landmarks, truth["landmarks"], 1000.0)[0] > 6.5
+        off_err, off_per = landmark_error(off.landmarks, truth["landmarks"], 1000.0)
+        assert off_err > err + 1.5 and off_per["heel"] > 12.0, off_per
 
 
 def test_a_template_lying_on_its_side_gets_its_up_from_its_landmarks(template_5k, standard_dir):
@@ -184,6 +185,50 @@ def test_a_template_lying_on_its_side_gets_its_up_from_its_landmarks(template_5k
     V, lm = V @ R.T, {n: np.asarray(p) @ R.T for n, p in lm.items()}
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 6.5
+
+
+@pytest.mark.parametrize("shape", ["sphere", "bowl", "torus"])
+def test_normals_given_either_side_come_out_on_one(shape):
+    """geometry.oriented_normals: normals with random sides come out all on the same side of
+    the surface, outward, on a closed sphere, an open bowl (a scan without its sole) and a
+    torus, whose inner side faces the centroid (outward from it turns that side in, as it
+    turned the toes' tops down)."""
+    rng = np.random.default_rng(3)
+    P = rng.normal(size=(3000, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    if shape == "bowl":
+        P = P[P[:, 2] > -0.2]
+        truth = P.copy()
+    elif shape == "torus":
+        a, b = rng.uniform(0, 2 * np.pi, (2, 6000))
+        truth = np.c_[np.cos(b) * np.cos(a), np.cos(b) * np.sin(a), np.sin(b)]
+        P = 2.0 * np.c_[np.cos(a), np.sin(a), np.zeros(6000)] + 0.7 * truth
+    else:
+        truth = P.copy()
+    flips = np.where(rng.random(len(P)) < 0.5, -1.0, 1.0)[:, None]
+    N = oriented_normals(P, truth * flips)
+    assert np.allclose(np.abs(np.einsum("ij,ij->i", N, truth)), 1.0)
+    assert (np.einsum("ij,ij->i", N, truth) > 0).all()
+
+
+def test_bare_points_open_below_lose_the_template_turned_down_past_their_lowest_normal(template_5k,
+                                                                                        standard_dir):
+    """No edge to know on bare points, but a cloud with nothing facing down still shows the
+    scanner's lowest view in its normals once their sides agree (oriented_normals): case_011
+    as bare points 11.26 -> 3.98 mm (heel 20.0 -> 5.9; 12 such clouds 10.91 -> 4.90). A whole
+    foot's cloud shows its sole and is fitted as before (the template's sole lies within a few
+    spacings of it), to the digit."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_011")
+    X, _ = without_sole(m.vertices, m.faces, truth["landmarks"], lm, facing_down=0.0)
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
+    assert err < 5.5 and per["heel"] < 10.0, per
+    whole, truth = load_case(standard_dir, "case_000")          # a point-cloud case
+    assert whole.faces is None
+    a = predict_landmarks(V, lm, whole.vertices, template_faces=F)
+    b = predict_landmarks(V, lm, whole.vertices, template_faces=F, template_up=None)
+    assert all(np.array_equal(a.landmarks[n], b.landmarks[n]) for n in lm)
 
 
 def test_a_thinned_mesh_knows_its_open_edge_from_the_whole_mesh():
