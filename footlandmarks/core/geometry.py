@@ -425,6 +425,7 @@ def oriented_normals(X: np.ndarray, N: np.ndarray, k: int = 10) -> np.ndarray:
     tree = tree + tree.T
     parts, label = connected_components(tree, directed=False)
     c = X.mean(axis=0)
+    sign = np.ones(n)                    # each part sets its own points' sides
     for part in range(parts):
         idx = np.flatnonzero(label == part)
         root = idx[np.argmax(np.einsum("ij,ij->i", X[idx] - c, X[idx] - c))]
@@ -434,7 +435,6 @@ def oriented_normals(X: np.ndarray, N: np.ndarray, k: int = 10) -> np.ndarray:
         # the side relative to the parent, as the points came (the parent's own side is
         # settled before its children in breadth-first order)
         same = np.einsum("ij,ij->i", N[order[1:]], N[parent[order[1:]]]) >= 0
-        sign = np.ones(n)
         for v, keep in zip(order[1:], same):
             sign[v] = sign[parent[v]] if keep else -sign[parent[v]]
         N[idx] *= sign[idx, None]

@@ -48,8 +48,7 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
             # bare points: no edge to know, but a cloud open below still lacks what faces down
             vis = visible_past_lowest_normal(Vw, Fw, target, up)
             if vis is not None:
-                seen = vis if fitted is None else vis & fitted
-                return seen if seen.mean() >= MIN_SEEN else fitted
+                return _within(vis, fitted)
         return fitted
     rim_mesh = None                      # (points, faces, rim) of the mesh the rim is read on
     if s.FX is not None:
@@ -59,12 +58,12 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
         rim_mesh = None if target.rim is None else (Xw, s.FX, target.rim)
     elif s.FX_all is not None and s.X_all is not s.X and Fw is not None and up is not None:
         # a dense mesh thinned to points (max_scan_points): its rim is the whole mesh's, brought
-        # into the working frame by the similarity that took the subset there
+        # into the working frame by the similarity that took the subset there (the extents are
+        # 0 off the open edge, so they alone tell the long rim)
         Xa = weighted_similarity(s.X, Xw).apply(s.X_all)
-        edge = open_edge_vertices(len(Xa), s.FX_all)
-        if s.cut is not None:
-            edge = _without_cut_rim(edge, Xa, Vw, s.cut.template_kept)
-        rim = None if edge is None else edge & (open_edge_extents(Xa, s.FX_all) > RIM_EXTENT)
+        rim = open_edge_extents(Xa, s.FX_all) > RIM_EXTENT
+        if s.cut is not None and rim.any():
+            rim = _without_cut_rim(rim, Xa, Vw, s.cut.template_kept)
         rim_mesh = (Xa, s.FX_all, rim) if rim is not None and rim.any() else None
     # the template beyond the scan's open edge (closest scan point on it) is left out of the
     # affine and the graph's data terms from the start: the scanner never saw it
@@ -76,9 +75,15 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
         # lacks; a side or the toes gone share 1-26 % with it, and keep the edge's answer
         if vis is not None and (~vis[~seen]).mean() >= FLOOR_AGREE:
             seen = vis
+    return _within(seen, fitted)
+
+
+def _within(seen, fitted):
+    """The template vertices seen and fitted (None: all), or fitted alone where less than
+    MIN_SEEN of the template would stay (a patch of a foot: the pairs' skip only)."""
     if fitted is not None:
-        seen &= fitted
-    return seen if seen.mean() >= MIN_SEEN else fitted   # a patch of a foot: the pairs' skip only
+        seen = seen & fitted
+    return seen if seen.mean() >= MIN_SEEN else fitted
 
 
 def _without_cut_rim(edge, Xw, Vw, kept):
