@@ -595,7 +595,8 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
     fitted = None if s.cut is None else s.cut.template_kept     # template vertices in the data terms
     target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
-        normals=None if s.normals is None else s.normals @ s.T.R)
+        normals=None if s.normals is None else s.normals @ s.T.R,
+        border=method == "graph" and opts.cloud_border)
     if method == "graph" and opts.skip_open_edge and graph_fit is None:
         fitted = mark_open_edge(s, Vw, Xw, target, fitted, Fw, None if up is None else M @ up)
     A4 = None

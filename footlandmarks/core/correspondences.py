@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import median_spacing, point_cloud_normals, spatial_order, subsample, vertex_normals
+from .cloud_border import CloudBorder, beyond
+from .geometry import median_spacing, point_cloud_neighbourhoods, spatial_order, subsample, vertex_normals
 
 
 SPACING_SAMPLE = 20000      # scan points whose nearest-neighbour gap gives the spacing
@@ -49,6 +50,8 @@ class TargetSurface:
                                      # or not skipped: Options.skip_open_edge)
     rim: np.ndarray | None = None    # per point: on a long open edge (a sole's rim), whose reverse
                                      # pairs keep their weight however far (RIM_PULL)
+    border: CloudBorder | None = None  # a bare cloud's neighbourhoods, where forward pairs beyond
+                                     # its border or a hole's rim are dropped (core.cloud_border)
 
     def __post_init__(self):
         if self.pull is None:
@@ -60,25 +63,29 @@ class TargetSurface:
     @staticmethod
     def build(points: np.ndarray, faces: np.ndarray | None = None, max_pull: int | None = None,
               rng: np.random.Generator | None = None,
-              normals: np.ndarray | None = None) -> "TargetSurface":
+              normals: np.ndarray | None = None, border: bool = False) -> "TargetSurface":
         """max_pull: at most this many scan points (a uniform random subset, so outliers are
         not over-represented) form the reverse pairs, each with the same weight, so that the
         reverse term stops growing with the scan's density; None = all. The forward pairs
         always see every point. normals: oriented unit normals, if known (those of a mesh
-        that was thinned to points)."""
+        that was thinned to points). border: a bare cloud's pairs beyond its border are
+        dropped (Options.cloud_border)."""
         tree = cKDTree(points)
+        cloud = None
         if normals is not None:
             normals, oriented = np.array(normals, float), True
         elif faces is not None and len(faces):
             normals, oriented = vertex_normals(points, faces), True
         else:
-            normals, oriented = point_cloud_normals(points, tree=tree), False
+            normals, nb, variation = point_cloud_neighbourhoods(points, tree=tree)
+            oriented = False
+            cloud = CloudBorder(nb, variation) if border else None
         # the median gap to the nearest distinct point; a stride subset of a dense scan tells it
         spacing = median_spacing(tree, points[::max(1, len(points) // SPACING_SAMPLE)])
         pull = None
         if max_pull is not None and len(points) > max_pull:
             pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))
-        return TargetSurface(points, normals, oriented, tree, spacing, pull)
+        return TargetSurface(points, normals, oriented, tree, spacing, pull, border=cloud)
 
     def orient_like(self, P: np.ndarray, N: np.ndarray, trust: float = 0.0) -> None:
         """Give point-cloud normals a side: that of the nearest of the aligned template's normals.
@@ -148,6 +155,10 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
         # over what the scanner never saw (a sole, a hole): pulled to the edge, it drags the
         # template's unseen part up onto the scan's walls (soles left out: 6.9 -> 3.7 mm)
         rho[target.edge[j]] = 0.0
+    elif target.border is not None:
+        # a bare cloud's edge is not known, but a pair's own side tells it (a 3 cm hole at the
+        # heel of ten clouds: 4.00 -> 3.77 mm with this alone)
+        rho[beyond(Vd, j, target.points, target.normals, target.border, target.spacing)] = 0.0
     c = _to_plane(Vd, x, target.normals[j], m.tangential)
     if m.reverse > 0:
         c, rho = _add_reverse(Vd, Nd, c, rho, target, m, rev, nu)

@@ -391,16 +391,24 @@ def point_cloud_normals(X: np.ndarray, k: int = 12, tree: cKDTree | None = None)
     which is right on most of a foot and only matters for the facing test
     (that test uses |cos| for point clouds anyway).
     """
+    return point_cloud_neighbourhoods(X, k, tree)[0]
+
+
+def point_cloud_neighbourhoods(X: np.ndarray, k: int = 12, tree: cKDTree | None = None):
+    """(normals as point_cloud_normals, each point's k nearest points (itself first), and how
+    flat those lie: the smallest eigenvalue of their scatter over the sum, 0 on a plane)."""
     tree = tree or cKDTree(X)
     k = min(k, len(X))
     _, nb = tree.query(X, k=k)
+    nb = nb.reshape(len(X), k)
     P = X[nb] - X[nb].mean(axis=1, keepdims=True)
     C = np.einsum("nki,nkj->nij", P, P)
-    _, evecs = np.linalg.eigh(C)
+    evals, evecs = np.linalg.eigh(C)
     N = evecs[:, :, 0]
     flip = np.einsum("ij,ij->i", N, X - X.mean(axis=0)) < 0
     N[flip] *= -1
-    return _unit(N)
+    variation = evals[:, 0] / np.maximum(evals.sum(axis=1), np.finfo(float).tiny)
+    return _unit(N), nb, variation
 
 
 def oriented_normals(X: np.ndarray, N: np.ndarray, k: int = 10) -> np.ndarray:

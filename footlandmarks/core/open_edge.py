@@ -2,13 +2,15 @@
 beyond it is left out of the fit (where the scan is open below, the template turned further
 down than its rim), and a sole's long rim pulls the template's lowest seen part down to it
 (docs/method-notes.md, "Scans with an open edge"). Bare points have no edge, but a cloud open
-below is told by its normals, and loses the template turned further down than its lowest one.
+below is told by its normals, and loses the template turned further down than its lowest one;
+and the template over a hole in a cloud is told by its pairs (core.cloud_border).
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .cloud_border import over_holes
 from .correspondences import TargetSurface
 from .geometry import median_spacing, open_edge_extents, open_edge_vertices, oriented_normals, vertex_normals
 from .rigid import weighted_similarity
@@ -44,12 +46,19 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
     if target.edge is not None and s.cut is not None:
         target.edge = _without_cut_rim(target.edge, Xw, Vw, s.cut.template_kept)
     if target.edge is None:
-        if s.FX is None and s.FX_all is None and Fw is not None and up is not None:
-            # bare points: no edge to know, but a cloud open below still lacks what faces down
+        if s.FX is not None or s.FX_all is not None:
+            return fitted
+        seen = None
+        if target.border is not None:
+            # bare points: no edge to know, but the template over a hole shows by its pairs
+            holes = over_holes(Vw, target)
+            seen = ~holes if holes.any() else None
+        if Fw is not None and up is not None:
+            # and a cloud open below still lacks what faces down
             vis = visible_past_lowest_normal(Vw, Fw, target, up)
             if vis is not None:
-                return _within(vis, fitted)
-        return fitted
+                seen = vis if seen is None else seen & vis
+        return fitted if seen is None else _within(seen, fitted)
     rim_mesh = None                      # (points, faces, rim) of the mesh the rim is read on
     if s.FX is not None:
         # only a long edge pulls (a sole's rim: a hole's rim pulling as hard cost 0.1-0.3 mm)

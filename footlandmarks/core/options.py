@@ -44,6 +44,10 @@ class Options:
     skip_open_edge: bool = True       # a mesh scan with an open edge (a sole or patch the scanner
                                       # never saw): template points whose closest scan point is
                                       # on that edge pair with nothing (ours)
+    cloud_border: bool = True         # a bare point cloud: pairs onto its border or a hole's rim
+                                      # (told from each pair's side, core.cloud_border) pair with
+                                      # nothing, and the template over a hole is left out (ours;
+                                      # a 3 cm hole, five places x ten clouds: 4.41 -> 3.89 mm)
     template_up: tuple | None = (0.0, 0.0, 1.0)   # which way is up in the template's own coordinates
                                       # (the floor below it: Blender's Z; FIND's template). A scan
                                       # open round its sole (seen from above only): the template
@@ -104,7 +108,7 @@ class Options:
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
-                       skip_open_edge=False,
+                       skip_open_edge=False, cloud_border=False,
                        pick_by_bending=False, rim_band=None, max_bending=None, coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)

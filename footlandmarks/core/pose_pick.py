@@ -56,7 +56,8 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
         _, Vw, Lw, Fw, Xw = working_frame(Vn, Ln, F, Xn, T, mirrored)
         target = TargetSurface.build(Xw, FX, max_pull=opts.max_reverse_points,
                                      rng=copy.deepcopy(rng_surface),
-                                     normals=None if scan_normals is None else scan_normals @ T.R)
+                                     normals=None if scan_normals is None else scan_normals @ T.R,
+                                     border=opts.cloud_border)
         p = graph_problem(Vw, Fw, target, opts, copy.deepcopy(rng_fit), lambda f, st: None, timings,
                           True)
         graph_s += timings["graph"]
