@@ -13,6 +13,7 @@ next to the clean cases, with the median seconds per case:
         --points 750,5000
     .venv/bin/python tools/scan_defects.py hole ../shared/footbench/standard --cases 10 \\
         --radius 0.03 --at heel,arch2,toe3_tip,lateral_extreme,medial_extreme
+    .venv/bin/python tools/scan_defects.py hole ../shared/footbench/standard --cases 10 --as-points
     .venv/bin/python tools/scan_defects.py holes ../shared/footbench/standard --cases 20 \\
         --count 20,60 --radius 0.006 --draws 2
     .venv/bin/python tools/scan_defects.py noise ../shared/footbench/standard --cases 10 \\
@@ -33,7 +34,8 @@ the vertices facing down past a limit left out (a foot standing on an opaque flo
 mesh and as bare points; `cut-sole` cuts at each height (open and capped) and then takes the
 sole away (the first `--facing-down` limit), on mesh cases. A hole is
 cut around a true landmark; the table then also says how often that landmark was flagged
-as not seen (`Result.landmark_in_scan`). `holes` cuts `--count` holes of `--radius` around
+as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
+*mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
 random points of each *mesh* case, `--draws` sets of them per case. `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
 """
@@ -144,6 +146,8 @@ def main(argv=None):
                     help="sole: vertices whose upright normal's z is below this are not seen")
     ap.add_argument("--gaps", default="0,0.005,-0.005", help="between two touching feet (m)")
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
+    ap.add_argument("--as-points", action="store_true",
+                    help="the first N *mesh* cases, given without their faces (bare vertices)")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
     a.radius = a.radius or (0.006 if a.defect == "holes" else 0.03)
@@ -155,7 +159,8 @@ def main(argv=None):
     errors = {label: [] for label, _, _ in rows}
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
-    if a.defect in ("winding", "sole", "holes", "cut-sole"):
+    at = {label: [] for label, _, _ in rows}          # the landmark a hole is cut round: its error
+    if a.defect in ("winding", "sole", "holes", "cut-sole") or a.as_points:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:
@@ -167,18 +172,23 @@ def main(argv=None):
         for label, make, name in rows:
             X, F = make(mesh, g, lm)
             t = time.perf_counter()
-            r = predict_landmarks(V.vertices, lm, X, template_faces=V.faces, target_faces=F, **overrides)
+            r = predict_landmarks(V.vertices, lm, X, template_faces=V.faces,
+                                  target_faces=None if a.as_points else F, **overrides)
             secs[label].append(time.perf_counter() - t)
-            errors[label].append(landmark_error(r.landmarks, g, to_mm)[0])
-            unseen[label] += bool(name and not r.landmark_in_scan[name])
+            err, per = landmark_error(r.landmarks, g, to_mm)
+            errors[label].append(err)
+            if name:
+                unseen[label] += not r.landmark_in_scan[name]
+                at[label].append(per[name])
         print(cid, "  ".join(f"{e[-1]:.2f}" for e in errors.values()), flush=True)
-    print(f"\n{'setting':34s} mean / median / max mm (fail)  s/case" + ("  flagged" if a.defect == "hole" else ""))
+    print(f"\n{'setting':34s} mean / median / max mm (fail)  s/case"
+          + ("  flagged  its landmark mm" if a.defect == "hole" else ""))
     for label, _, name in rows:
         e = np.array(errors[label])
         line = (f"{label:34s} {e.mean():5.2f} / {np.median(e):5.2f} / {e.max():6.1f} ({int((e > 15).sum())})"
                 f"   {np.median(secs[label]):5.2f}")
         if name:
-            line += f"   {unseen[label]}/{len(e)}"
+            line += f"   {unseen[label]}/{len(e)}    {np.mean(at[label]):5.2f}"
         print(line)
     return 0
 

@@ -60,17 +60,17 @@ def beyond(V: np.ndarray, j: np.ndarray, points: np.ndarray, normals: np.ndarray
     r = V - points[j]
     n = normals[j]
     up = np.einsum("ij,ij->i", r, n)
-    side = r - up[:, None] * n
-    t = np.linalg.norm(side, axis=1)
-    cand = t > max(TANGENTIAL * spacing, MIN_BESIDE)
+    beside2 = np.einsum("ij,ij->i", r, r) - up * up        # squared offset along the plane
+    cand = beside2 > max(TANGENTIAL * spacing, MIN_BESIDE) ** 2
     if steep:
-        cand &= t > np.abs(up)
+        cand &= beside2 > up * up
     if flat is not None:
         cand &= border.variation[j] < flat
     out = np.zeros(len(V), bool)
     idx = np.flatnonzero(cand)
     if len(idx):
-        u = side[idx] / t[idx, None]
+        side = r[idx] - up[idx, None] * n[idx]
+        u = side / np.linalg.norm(side, axis=1, keepdims=True)
         nb = border.neighbours[j[idx]]
         ahead = np.einsum("ikj,ij->ik", points[nb] - points[j[idx], None, :], u).max(axis=1)
         out[idx[ahead < AHEAD * spacing]] = True

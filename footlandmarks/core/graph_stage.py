@@ -117,13 +117,16 @@ def graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, ti
 
     start = fit_problem(p, Y, target, opts, part(0.0, share), last=n_stiff)
     out = beyond_after_fit(moved(p, Y, LY, *start[:2])[0], target)
+    softer = p
     if out is not None:
         # the same fit points less those (drawn anew, the subset alone moved clean clouds by
         # up to 0.3 mm either way)
         keep = ~out[p.fit_idx]
         if keep.sum() >= MIN_SEEN * len(Y):
-            p = GraphProblem(p.graph, p.fit_idx[keep], p.N[keep], None)
-    R, T, tr = fit_problem(p, Y, target, opts, part(share, 1.0), first=n_stiff, start=start)
+            softer = GraphProblem(p.graph, p.fit_idx[keep], p.N[keep], None)
+    R, T, tr = fit_problem(softer, Y, target, opts, part(share, 1.0), first=n_stiff, start=start)
+    # the points the diagnostics describe (coverage, residual) stay those the fit began with:
+    # a scan missing its toes must still say it covers less of the template
     return (*moved(p, Y, LY, R, T), tr)
 
 

@@ -205,14 +205,18 @@ def test_a_sole_is_fitted_short_of_its_open_rim(template_5k, standard_dir):
     under the scan's open rim were pulled onto the rim and sank into the slab (12.1 mm); with
     the softer stages' data terms short of the rim by rim_band of the slab (the default),
     9.5 mm, and the fit's overall map no longer squashes the template (its smallest singular
-    value 0.86 before, 1.00 now). The pose stays that of before."""
+    value 0.86 before, 1.00 now). The pose stays that of before. (Measured without the cloud
+    border's pairs, which drop the pairs onto the rim each iteration: with them, the default,
+    9.2 mm, and 10.5 without the band.)"""
     V, F, lm = template_5k
     X, truth = sole_only(standard_dir, "case_026", lm)
-    new = predict_landmarks(V, lm, X, template_faces=F)
-    old = predict_landmarks(V, lm, X, template_faces=F, rim_band=None)
-    e_new, e_old = (landmark_error(r.landmarks, truth, 1000.0)[0] for r in (new, old))
-    assert new.side == old.side == "same"
+    new = predict_landmarks(V, lm, X, template_faces=F, cloud_border=False)
+    old = predict_landmarks(V, lm, X, template_faces=F, rim_band=None, cloud_border=False)
+    default = predict_landmarks(V, lm, X, template_faces=F)
+    e_new, e_old, e_default = (landmark_error(r.landmarks, truth, 1000.0)[0] for r in (new, old, default))
+    assert new.side == old.side == default.side == "same"
     assert e_new < 11.0 and e_new < e_old - 1.5
+    assert e_default < e_new + 0.5
     assert min(old.stretch) < 0.9 and 0.95 < min(new.stretch)
 
 
