@@ -92,9 +92,10 @@ def fit_problem(p: GraphProblem, Y, target, opts: Options, report, first=0, last
     return R, T, tr
 
 
-def moved(p: GraphProblem, Y, LY, R, T):
-    """The template and its landmarks moved by the fitted graph, and the moved fitted points."""
-    Yd = deform(Y, p.graph.blend(Y), p.graph.nodes, R, T)
+def moved(p: GraphProblem, Y, LY, R, T, blend_y=None):
+    """The template and its landmarks moved by the fitted graph, and the moved fitted points.
+    blend_y: p.graph.blend(Y), if at hand."""
+    Yd = deform(Y, p.graph.blend(Y) if blend_y is None else blend_y, p.graph.nodes, R, T)
     return Yd, deform(LY, p.graph.blend(LY), p.graph.nodes, R, T), Yd[p.fit_idx]
 
 
@@ -116,7 +117,8 @@ def graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, ti
         return lambda f, st: report(0.2 + 0.75 * (lo + (hi - lo) * (f - 0.2) / 0.75), st)
 
     start = fit_problem(p, Y, target, opts, part(0.0, share), last=n_stiff)
-    out = beyond_after_fit(moved(p, Y, LY, *start[:2])[0], target)
+    blend_y = p.graph.blend(Y)
+    out = beyond_after_fit(deform(Y, blend_y, p.graph.nodes, *start[:2]), target)
     softer = p
     if out is not None:
         # the same fit points less those (drawn anew, the subset alone moved clean clouds by
@@ -127,7 +129,7 @@ def graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, ti
     R, T, tr = fit_problem(softer, Y, target, opts, part(share, 1.0), first=n_stiff, start=start)
     # the points the diagnostics describe (coverage, residual) stay those the fit began with:
     # a scan missing its toes must still say it covers less of the template
-    return (*moved(p, Y, LY, R, T), tr)
+    return (*moved(p, Y, LY, R, T, blend_y), tr)
 
 
 def schedule(opts: Options, coarse=None) -> list[Stage]:
