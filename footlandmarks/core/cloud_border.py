@@ -17,7 +17,8 @@ edge are. The template over a hole is also left out of the data terms, as a mesh
 edge is, twice: at the rigid pose only where the part flagged is *surrounded* by the scan points
 it pairs with (over_holes: a hole; a template toe sticking out past the scan's at the rough pose
 pairs with a few points on one side, and leaving it out cost whole clouds 0.2 mm), and again
-after the stiff stages (graph_stage), where the fit is close enough for the test alone.
+after the stiff stages (graph_stage), where the fit is close enough for the test alone. A sole
+(a one-sided scan) uses it in its winning pose's softer stages only (core.pose_pick).
 """
 from __future__ import annotations
 

@@ -61,8 +61,13 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
         p = graph_problem(Vw, Fw, target, opts, copy.deepcopy(rng_fit), lambda f, st: None, timings,
                           True)
         graph_s += timings["graph"]
+        # a bare cloud's border (core.cloud_border) only in the winner's softer stages: in the
+        # ranking it flipped one of 20 open 3 cm soles to the wrong side (the bending then near
+        # a tie either way); there it takes the pairs onto the slab's rim out (those soles
+        # 0.1-0.5 mm better)
+        border, target.border = target.border, None
         poses.append(dict(mirrored=mirrored, T=T, Vw=Vw, Lw=Lw, Fw=Fw, Xw=Xw, target=target,
-                          problem=p, state=None))
+                          problem=p, state=None, border=border))
     alive = list(range(n))
     for s in range(n_stiff):
         for k, i in enumerate(alive):
@@ -81,6 +86,7 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
     other = [poses[i]["state"][2].bending for i in alive if poses[i]["mirrored"] != best["mirrored"]]
     margin = (other[0] / bend - 1.0) / BENDING_SIDE if other and opts.side == "auto" else float("nan")
     p = best["problem"]
+    best["target"].border = best["border"]
     seen = None if opts.rim_band is None else below_rim(best["Vw"], best["Xw"], opts.rim_band)
     if seen is not None and seen.mean() >= RIM_MIN_SEEN:
         # the softer stages fit the template only short of the scan's open rim: pulled to the

@@ -206,8 +206,8 @@ def test_a_sole_is_fitted_short_of_its_open_rim(template_5k, standard_dir):
     the softer stages' data terms short of the rim by rim_band of the slab (the default),
     9.5 mm, and the fit's overall map no longer squashes the template (its smallest singular
     value 0.86 before, 1.00 now). The pose stays that of before. (Measured without the cloud
-    border's pairs, which drop the pairs onto the rim each iteration: with them, the default,
-    9.2 mm, and 10.5 without the band.)"""
+    border's test, which drops the pairs onto the rim in the winner's stages: with it, the
+    default, 9.6 mm, and 11.0 without the band.)"""
     V, F, lm = template_5k
     X, truth = sole_only(standard_dir, "case_026", lm)
     new = predict_landmarks(V, lm, X, template_faces=F, cloud_border=False)
