@@ -47,7 +47,7 @@ class Options:
     cloud_border: bool = True         # a bare point cloud: pairs onto its border or a hole's rim
                                       # (told from each pair's side, core.cloud_border) pair with
                                       # nothing, and the template over a hole is left out (ours;
-                                      # a 3 cm hole, five places x ten clouds: 4.41 -> 3.89 mm)
+                                      # a 3 cm hole, five places x ten clouds: 4.41 -> 3.83 mm)
     template_up: tuple | None = (0.0, 0.0, 1.0)   # which way is up in the template's own coordinates
                                       # (the floor below it: Blender's Z; FIND's template). A scan
                                       # open round its sole (seen from above only): the template
