@@ -29,6 +29,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from .geometry import median_spacing
+
 TANGENTIAL = 2.5     # spacings beside the closest scan point (clean clouds' pairs: 99 % below 2.2),
 MIN_BESIDE = 0.02    # and at least this (template lengths, ~5 mm): a dense cloud's spacing is finer
                      # than the fit's misfit after the stiff stages (a 30k-point cloud's template
@@ -51,13 +53,13 @@ class CloudBorder:
     variation: np.ndarray
 
 
-def beyond(V: np.ndarray, j: np.ndarray, points: np.ndarray, normals: np.ndarray,
-           border: CloudBorder, spacing: float, flat: float | None = None,
+def beyond(V: np.ndarray, j: np.ndarray, target, flat: float | None = None,
            steep: bool = False) -> np.ndarray:
-    """Per point of V (paired with scan point j): it lies beyond the cloud's border or hole rim.
-    flat: only where x's neighbourhood is at least this flat; steep: only where v lies more
-    beside x than above it (both for the rough rigid pose, where normals at sharp places and
-    the template's offsets mislead)."""
+    """Per point of V (paired with point j of the cloud target, a TargetSurface with its
+    border): it lies beyond the cloud's border or hole rim. flat: only where x's neighbourhood
+    is at least this flat; steep: only where v lies more beside x than above it (both for the
+    rough rigid pose, where normals at sharp places and the template's offsets mislead)."""
+    points, normals, border, spacing = target.points, target.normals, target.border, target.spacing
     r = V - points[j]
     n = normals[j]
     up = np.einsum("ij,ij->i", r, n)
@@ -83,15 +85,13 @@ def over_holes(V: np.ndarray, target) -> np.ndarray:
     beyond (flat, steep), in clusters the scan points they pair with surround (no angular gap
     over ENCLOSED_GAP round the cluster's centre, in the plane of the cluster and its partners)."""
     _, j = target.tree.query(V)
-    flags = beyond(V, j, target.points, target.normals, target.border, target.spacing,
-                   flat=FLAT, steep=True)
+    flags = beyond(V, j, target, flat=FLAT, steep=True)
     idx = np.flatnonzero(flags)
     out = np.zeros(len(V), bool)
     if len(idx) < MIN_CLUSTER:
         return out
     P = V[idx]
-    tree_v = cKDTree(V)
-    gap = float(np.median(tree_v.query(V[::max(1, len(V) // 2000)], k=2)[0][:, 1]))
+    gap = median_spacing(cKDTree(V), V[::max(1, len(V) // 2000)])       # the template's spacing
     pairs = cKDTree(P).query_pairs(2.5 * gap, output_type="ndarray")
     n = len(idx)
     A = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
@@ -115,5 +115,5 @@ def beyond_after_fit(Yd: np.ndarray, target) -> np.ndarray | None:
     """The template vertices Yd (fitted through the stiff stages) beyond the cloud, or None
     where fewer than LATE_MIN are."""
     _, j = target.tree.query(Yd)
-    flags = beyond(Yd, j, target.points, target.normals, target.border, target.spacing)
+    flags = beyond(Yd, j, target)
     return flags if flags.sum() >= LATE_MIN else None

@@ -158,7 +158,7 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
     elif target.border is not None:
         # a bare cloud's edge is not known, but a pair's own side tells it (a 3 cm hole at the
         # heel of ten clouds: 4.00 -> 3.77 mm with this alone)
-        rho[beyond(Vd, j, target.points, target.normals, target.border, target.spacing)] = 0.0
+        rho[beyond(Vd, j, target)] = 0.0
     c = _to_plane(Vd, x, target.normals[j], m.tangential)
     if m.reverse > 0:
         c, rho = _add_reverse(Vd, Nd, c, rho, target, m, rev, nu)

@@ -62,9 +62,9 @@ def pick_by_bending(candidates, Vn, Ln, F, Xn, FX, scan_normals, opts, rng_surfa
                           True)
         graph_s += timings["graph"]
         # a bare cloud's border (core.cloud_border) only in the winner's softer stages: in the
-        # ranking it flipped one of 20 open 3 cm soles to the wrong side (the bending then near
-        # a tie either way); there it takes the pairs onto the slab's rim out (those soles
-        # 0.1-0.5 mm better)
+        # ranking it made most soles 0.1-0.5 mm better but flipped one of 20 open 3 cm soles to
+        # the wrong side (the bending then near a tie either way); in the winner's stages alone
+        # the poses stay those of before (those 20 soles 7.86 -> 7.84 mm)
         border, target.border = target.border, None
         poses.append(dict(mirrored=mirrored, T=T, Vw=Vw, Lw=Lw, Fw=Fw, Xw=Xw, target=target,
                           problem=p, state=None, border=border))

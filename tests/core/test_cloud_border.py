@@ -30,7 +30,7 @@ def plane_cloud(n, rng, hole=0.0):
 
 def flags_for(V, target, **kw):
     _, j = target.tree.query(V)
-    return beyond(V, j, target.points, target.normals, target.border, target.spacing, **kw)
+    return beyond(V, j, target, **kw)
 
 
 def test_points_over_a_hole_lie_beyond_and_points_over_the_surface_do_not():
