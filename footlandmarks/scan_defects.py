@@ -143,3 +143,72 @@ def wind_faces(faces, share=1.0, seed=0):
     flip = np.ones(len(F), bool) if share >= 1.0 else np.random.default_rng(seed).random(len(F)) < share
     F[flip] = F[flip][:, ::-1]
     return F
+
+
+def webbed_toes(points, faces, truth_landmarks, template_landmarks, radius=0.005, voxel=0.001,
+                seed=0, reach=0.06):
+    """Bare points: the case as a scanner that cannot see between the toes returns it, the gaps
+    filled by a skin (structured-light and laser scanners miss the gaps; their surface
+    reconstruction closes them, most between the big toe and the second). The closed mesh is
+    voxelised (`voxel` cells) and closed morphologically with a ball of `radius` (every
+    concavity narrower than that filled); within `reach` of a true toe tip, the case's vertices
+    buried under the closed solid are left out and its surface there is sampled as densely as
+    the case's own. Needs a closed mesh (faces)."""
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    solid, lo = _voxelised(Xt, np.asarray(faces), voxel, radius + 4 * voxel)
+    grown = ndimage.distance_transform_edt(~solid) <= radius / voxel
+    closed = ndimage.distance_transform_edt(grown) > radius / voxel
+    to_outside = ndimage.distance_transform_edt(closed)         # in cells
+    depth = ndimage.distance_transform_edt(~solid)
+    tips = T.inverse().apply(np.array([v for k, v in truth_landmarks.items() if k.endswith("_tip")]))
+    at_toes = cKDTree(tips)
+    cell = np.clip(np.floor((Xt - lo) / voxel).astype(int), 0, np.array(solid.shape) - 1)
+    buried = (to_outside[tuple(cell.T)] > 2.0) & (at_toes.query(Xt)[0] < reach)
+    # the skin: cells on the closed solid's surface more than 1.5 cells off the foot's own (the
+    # rest is the cells' staircase, not a gap)
+    S = lo + (np.argwhere(closed & (to_outside <= 1.0) & (depth > 1.5)) + 0.5) * voxel
+    S = S[at_toes.query(S)[0] < reach]
+    rng = np.random.default_rng(seed)
+    spacing = float(np.median(cKDTree(Xt).query(Xt, k=2)[0][:, 1]))
+    S = S[rng.random(len(S)) < min(1.0, 0.8 * (voxel / spacing) ** 2)]   # a cell ~ voxel^2 of skin
+    S = S + rng.normal(0.0, 3e-4, S.shape)
+    return T.apply(np.vstack([Xt[~buried], S]))
+
+
+def _voxelised(V, F, h, pad):
+    """(inside, lo): the cells (size h, corner lo) whose centres lie inside the closed mesh
+    (V, F), by parity along z: each column's crossings with the triangles, sorted, bound the
+    inside runs (a column crossing an odd number of times, an open or grazed spot, is left
+    empty)."""
+    lo = V.min(axis=0) - pad
+    n = np.ceil((V.max(axis=0) + pad - lo) / h).astype(int) + 1
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    first = np.floor((np.minimum(np.minimum(A, B), C)[:, :2] - lo[:2]) / h - 0.5).astype(int)
+    span = np.ceil((np.maximum(np.maximum(A, B), C)[:, :2] - lo[:2]) / h - 0.5).astype(int) - first + 1
+    count = span[:, 0] * span[:, 1]
+    t = np.repeat(np.arange(len(F)), count)                     # (triangle, column) candidates
+    k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    i, j = first[t, 0] + k % span[t, 0], first[t, 1] + k // span[t, 0]
+    px, py = lo[0] + (i + 0.5) * h, lo[1] + (j + 0.5) * h
+    a, b, c = A[t], B[t], C[t]
+    d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    ok = np.abs(d) > 1e-30
+    d = np.where(ok, d, 1.0)
+    w1 = ((px - a[:, 0]) * (c[:, 1] - a[:, 1]) - (py - a[:, 1]) * (c[:, 0] - a[:, 0])) / d
+    w2 = ((b[:, 0] - a[:, 0]) * (py - a[:, 1]) - (b[:, 1] - a[:, 1]) * (px - a[:, 0])) / d
+    hit = ok & (w1 >= 0) & (w2 >= 0) & (w1 + w2 <= 1)
+    z = (a[:, 2] + w1 * (b[:, 2] - a[:, 2]) + w2 * (c[:, 2] - a[:, 2]))[hit]
+    col = (i * n[1] + j)[hit]
+    o = np.lexsort((z, col))
+    col, z = col[o], z[o]
+    start = np.r_[0, np.flatnonzero(np.diff(col)) + 1]
+    runs = np.diff(np.r_[start, len(col)])
+    rank = np.arange(len(col)) - np.repeat(start, runs)
+    even = np.repeat(runs % 2 == 0, runs)
+    col, z, rank = col[even], z[even], rank[even]
+    kz = np.clip(np.ceil((z - lo[2]) / h - 0.5).astype(int), 0, n[2])    # first centre above z
+    steps = np.zeros((n[0] * n[1], n[2] + 1), np.int32)
+    np.add.at(steps, (col, kz), np.where(rank % 2 == 0, 1, -1))
+    return np.cumsum(steps[:, :-1], axis=1).reshape(n) > 0, lo

@@ -25,6 +25,8 @@ next to the clean cases, with the median seconds per case:
         --facing-down=-0.3,0
     .venv/bin/python tools/scan_defects.py cut-sole ../shared/footbench/standard --cases 10 \\
         --heights 0.1 --facing-down=-0.3
+    .venv/bin/python tools/scan_defects.py webbed ../shared/footbench/standard --cases 10 \\
+        --radii 0.004,0.006,0.008
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
@@ -32,7 +34,9 @@ foot, the one the template's side keeps. `winding` runs on the first N *mesh* ca
 point cloud has no winding): inside out, and half the faces flipped at random. `sole` too:
 the vertices facing down past a limit left out (a foot standing on an opaque floor), as a
 mesh and as bare points; `cut-sole` cuts at each height (open and capped) and then takes the
-sole away (the first `--facing-down` limit), on mesh cases. A hole is
+sole away (the first `--facing-down` limit), on mesh cases; `webbed` bridges the toe gaps of
+mesh cases with a skin (a morphological closing of each `--radii`) and registers them as bare
+points, next to the same vertices without the skin ("clean, points"). A hole is
 cut around a true landmark; the table then also says how often that landmark was flagged
 as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
 *mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
@@ -108,6 +112,11 @@ def settings(a, other):
         for sd in _floats(a.sigmas):
             out.append((f"noise {1000 * sd:.1f} mm more",
                         lambda m, g, lm, sd=sd: (scan_defects.add_noise(m.vertices, sd), m.faces), None))
+    elif a.defect == "webbed":
+        out[0] = ("clean, points", lambda m, g, lm: (m.vertices, None), None)
+        for r in _floats(a.radius_list):
+            out.append((f"toes webbed, r={1000 * r:.0f} mm", lambda m, g, lm, r=r: (
+                scan_defects.webbed_toes(m.vertices, m.faces, g, lm, r), None), None))
     elif a.defect == "holes":
         for n in _floats(a.count):
             for d in range(a.draws):
@@ -129,7 +138,7 @@ def _floats(text):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
-                                           "winding", "sole", "holes", "cut-sole"])
+                                           "winding", "sole", "holes", "cut-sole", "webbed"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -139,6 +148,8 @@ def main(argv=None):
                     help="leg radius 30 cm up, in ankle radii (1: a straight tube)")
     ap.add_argument("--points", default="750,5000", help="floor points before the occluded part")
     ap.add_argument("--radius", type=float, help="hole radius (m; hole 0.03, holes 0.006)")
+    ap.add_argument("--radii", dest="radius_list", default="0.004,0.006",
+                    help="webbed: closing radii (m): the gaps narrower than that filled")
     ap.add_argument("--count", default="20,60", help="holes: holes per case")
     ap.add_argument("--draws", type=int, default=2, help="holes: sets of holes per case")
     ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
@@ -160,7 +171,7 @@ def main(argv=None):
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
     at = {label: [] for label, _, _ in rows}          # the landmark a hole is cut round: its error
-    if a.defect in ("winding", "sole", "holes", "cut-sole") or a.as_points:
+    if a.defect in ("winding", "sole", "holes", "cut-sole", "webbed") or a.as_points:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:

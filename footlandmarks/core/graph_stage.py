@@ -15,6 +15,7 @@ from .cloud_border import beyond_after_fit
 from .correspondences import Matching, TargetSurface
 from .geometry import even_subsample, point_cloud_normals, spatial_order, vertex_normals
 from .graph import build_graph, deform
+from .narrow_gaps import narrow_gaps, template_length
 from .open_edge import MIN_SEEN
 from .options import Options
 from .registration import Stage, fit_graph
@@ -47,21 +48,30 @@ def graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timi
     graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
                         rng, weighting=opts.weighting)
     graph.node_vertex = pool[graph.node_vertex]
-    p = with_fitted(graph, Y, Fw, target, opts, rng, one_sided, fitted)
+    N = None
+    if opts.gap_radius and Fw is not None and not one_sided:
+        # the toe gaps a scanner bridges (core.narrow_gaps) follow the toes; a sole's poses are
+        # ranked on every point (any change there flips the soles whose side is a near tie)
+        N = vertex_normals(Y, Fw)
+        gaps = narrow_gaps(Y, N, opts.gap_radius * template_length(Y), pool if len(pool) < len(Y) else None)
+        if not gaps.all():
+            fitted = ~gaps if fitted is None else fitted & ~gaps
+    p = with_fitted(graph, Y, Fw, target, opts, rng, one_sided, fitted, normals=N)
     timings["graph"] = time.perf_counter() - t
     return p
 
 
 def with_fitted(graph, Y, Fw, target: TargetSurface, opts: Options, rng, one_sided=False, fitted=None,
-                coarse_points=True) -> GraphProblem:
+                coarse_points=True, normals=None) -> GraphProblem:
     """The problem of fitting graph with the template vertices in fitted (None: all; at most
     max_fit_points of them, evenly spread), and their coarse subset unless coarse_points is
-    False (for stages after the coarse ones); orients a point-cloud target's normals."""
+    False (for stages after the coarse ones); orients a point-cloud target's normals.
+    normals: vertex_normals(Y, Fw), if at hand."""
     fit_idx = np.arange(len(Y)) if fitted is None else np.flatnonzero(fitted)
     if opts.max_fit_points is not None and len(fit_idx) > opts.max_fit_points:
         fit_idx = fit_idx[even_subsample(Y[fit_idx], opts.max_fit_points, rng)]
     if Fw is not None:
-        N = vertex_normals(Y, Fw)
+        N = vertex_normals(Y, Fw) if normals is None else normals
         if opts.robust:
             # a one-sided scan needs every side (sole against top); a whole one only the sure ones
             target.orient_like(Y, N, trust=0.0 if one_sided else SIDE_TRUST)

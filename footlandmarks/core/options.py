@@ -48,6 +48,11 @@ class Options:
                                       # (told from each pair's side, core.cloud_border) pair with
                                       # nothing, and the template over a hole is left out (ours;
                                       # a 3 cm hole, five places x ten clouds: 4.41 -> 3.83 mm)
+    gap_radius: float | None = 0.023  # template vertices in gaps narrower than this (template
+                                      # lengths: 6 mm of a 26 cm foot; the toe gaps, the creases
+                                      # under the toes) are left out of the graph's data terms:
+                                      # scanners bridge them (core.narrow_gaps; ten webbed scans
+                                      # 3.49 -> 2.98 mm). None: every vertex (paper)
     template_up: tuple | None = (0.0, 0.0, 1.0)   # which way is up in the template's own coordinates
                                       # (the floor below it: Blender's Z; FIND's template). A scan
                                       # open round its sole (seen from above only): the template
@@ -108,7 +113,7 @@ class Options:
                        max_fit_points=None, tangential=1.0, reverse=0.0,
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
-                       skip_open_edge=False, cloud_border=False,
+                       skip_open_edge=False, cloud_border=False, gap_radius=None,
                        pick_by_bending=False, rim_band=None, max_bending=None, coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
