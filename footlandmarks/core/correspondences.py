@@ -123,7 +123,7 @@ class Matching:
 
 
 def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface, m: Matching,
-                    tree_d: cKDTree | None = None):
+                    tree_d: cKDTree | None = None, passive: np.ndarray | None = None):
     """Targets c (n, 3) and weights rho (n,) for the deformed template points Vd.
 
     Nd: unit normals of the deformed template points (for the facing test and
@@ -133,6 +133,9 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
     scan point is real surface (bar a few outliers), so their median says how
     well the fit is doing even when the scan covers only part of the template,
     where the template -> scan distances would be dominated by the unseen part.
+    passive: per template point, True for those that pair with nothing, neither their own
+    pair nor a scan point whose closest template point they are (the template's narrow
+    gaps: a scan point there is the gap's own surface or a skin across it).
     Returns (c, rho, forward distances, nu or None).
     """
     n = len(Vd)
@@ -159,9 +162,11 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
         # a bare cloud's edge is not known, but a pair's own side tells it (a 3 cm hole at the
         # heel of ten clouds: 4.00 -> 3.77 mm with this alone)
         rho[beyond(Vd, j, target)] = 0.0
+    if passive is not None:
+        rho[passive] = 0.0
     c = _to_plane(Vd, x, target.normals[j], m.tangential)
     if m.reverse > 0:
-        c, rho = _add_reverse(Vd, Nd, c, rho, target, m, rev, nu)
+        c, rho = _add_reverse(Vd, Nd, c, rho, target, m, rev, nu, passive)
     return c, rho, d, nu
 
 
@@ -183,7 +188,7 @@ def _to_plane(v, x, nrm, lam):
     return v + rn + lam * (r - rn)
 
 
-def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu):
+def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu, passive=None):
     """Fold the target->template pairs into each template point's (c, rho).
 
     sum over pairs of rho|v - x|^2 equals (sum rho) |v - weighted mean x|^2 + const,
@@ -201,6 +206,8 @@ def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu):
             # lowest seen part down: the heel's wall above it lets the fit slide up for free,
             # and those pairs, ~15 mm long then, fell far outside the kernel
             wr[target.rim[target.pull]] = RIM_PULL * float(m.reverse)
+    if passive is not None:
+        wr[passive[i]] = 0.0
     xr = target.pull_points
     if Nd is not None and m.tangential < 1.0:
         xr = _to_plane(Vd[i], xr, Nd[i], m.tangential)

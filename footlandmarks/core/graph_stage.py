@@ -34,6 +34,8 @@ class GraphProblem:
     fit_idx: np.ndarray
     N: np.ndarray
     coarse: np.ndarray | None
+    passive: np.ndarray | None = None   # per fit point: in the template's narrow gaps, moved
+                                        # with the rest but pairing with nothing either way
 
 
 def graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timings, one_sided=False,
@@ -48,30 +50,26 @@ def graph_problem(Y, Fw, target: TargetSurface, opts: Options, rng, report, timi
     graph = build_graph(Y[pool], opts.n_nodes, opts.k, opts.graph_neighbors, opts.node_sampling,
                         rng, weighting=opts.weighting)
     graph.node_vertex = pool[graph.node_vertex]
-    N = None
-    if opts.gap_radius and Fw is not None and not one_sided:
-        # the toe gaps a scanner bridges (core.narrow_gaps) follow the toes; a sole's poses are
-        # ranked on every point (any change there flips the soles whose side is a near tie)
-        N = vertex_normals(Y, Fw)
-        gaps = narrow_gaps(Y, N, opts.gap_radius * template_length(Y), pool if len(pool) < len(Y) else None)
-        if not gaps.all():
-            fitted = ~gaps if fitted is None else fitted & ~gaps
-    p = with_fitted(graph, Y, Fw, target, opts, rng, one_sided, fitted, normals=N)
+    p = with_fitted(graph, Y, Fw, target, opts, rng, one_sided, fitted)
     timings["graph"] = time.perf_counter() - t
     return p
 
 
 def with_fitted(graph, Y, Fw, target: TargetSurface, opts: Options, rng, one_sided=False, fitted=None,
-                coarse_points=True, normals=None) -> GraphProblem:
+                coarse_points=True) -> GraphProblem:
     """The problem of fitting graph with the template vertices in fitted (None: all; at most
     max_fit_points of them, evenly spread), and their coarse subset unless coarse_points is
-    False (for stages after the coarse ones); orients a point-cloud target's normals.
-    normals: vertex_normals(Y, Fw), if at hand."""
+    False (for stages after the coarse ones); orients a point-cloud target's normals."""
     fit_idx = np.arange(len(Y)) if fitted is None else np.flatnonzero(fitted)
+    passive = None
     if opts.max_fit_points is not None and len(fit_idx) > opts.max_fit_points:
         fit_idx = fit_idx[even_subsample(Y[fit_idx], opts.max_fit_points, rng)]
     if Fw is not None:
-        N = vertex_normals(Y, Fw) if normals is None else normals
+        N = vertex_normals(Y, Fw)
+        if opts.gap_radius and not one_sided:
+            # the toe gaps a scanner bridges (core.narrow_gaps) follow the toes; a sole's poses
+            # are ranked on every point (any change there flips the soles whose side is a near tie)
+            passive = narrow_gaps(Y, N, opts.gap_radius * template_length(Y), at=fit_idx)
         if opts.robust:
             # a one-sided scan needs every side (sole against top); a whole one only the sure ones
             target.orient_like(Y, N, trust=0.0 if one_sided else SIDE_TRUST)
@@ -88,7 +86,9 @@ def with_fitted(graph, Y, Fw, target: TargetSurface, opts: Options, rng, one_sid
     fit_idx = fit_idx[order]
     if coarse is not None:
         coarse = np.sort(rank[coarse])
-    return GraphProblem(graph, fit_idx, N[fit_idx], coarse)
+    if passive is not None:
+        passive = passive[order] if passive.any() else None
+    return GraphProblem(graph, fit_idx, N[fit_idx], coarse, passive)
 
 
 def fit_problem(p: GraphProblem, Y, target, opts: Options, report, first=0, last=None, start=None):
@@ -98,7 +98,8 @@ def fit_problem(p: GraphProblem, Y, target, opts: Options, report, first=0, last
     if not stages and start is not None:
         return start
     R, T, tr, _ = fit_graph(p.graph, Y[p.fit_idx], p.N, target, stages, tol=opts.tol,
-                            progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"), start=start)
+                            progress=lambda f: report(0.2 + 0.75 * f, "non-rigid fit"), start=start,
+                            passive=p.passive)
     return R, T, tr
 
 
@@ -135,7 +136,8 @@ def graph_stage(Y, LY, Fw, target: TargetSurface, opts: Options, rng, report, ti
         # up to 0.3 mm either way)
         keep = ~out[p.fit_idx]
         if keep.sum() >= MIN_SEEN * len(Y):
-            softer = GraphProblem(p.graph, p.fit_idx[keep], p.N[keep], None)
+            softer = GraphProblem(p.graph, p.fit_idx[keep], p.N[keep], None,
+                                  None if p.passive is None else p.passive[keep])
     R, T, tr = fit_problem(softer, Y, target, opts, part(share, 1.0), first=n_stiff, start=start)
     # the points the diagnostics describe (coverage, residual) stay those the fit began with:
     # a scan missing its toes must still say it covers less of the template

@@ -48,11 +48,12 @@ class Options:
                                       # (told from each pair's side, core.cloud_border) pair with
                                       # nothing, and the template over a hole is left out (ours;
                                       # a 3 cm hole, five places x ten clouds: 4.41 -> 3.83 mm)
-    gap_radius: float | None = 0.023  # template vertices in gaps narrower than this (template
-                                      # lengths: 6 mm of a 26 cm foot; the toe gaps, the creases
-                                      # under the toes) are left out of the graph's data terms:
-                                      # scanners bridge them (core.narrow_gaps; ten webbed scans
-                                      # 3.49 -> 2.98 mm). None: every vertex (paper)
+    gap_radius: float | None = 0.023  # template vertices a ball of this radius (template lengths:
+                                      # 6 mm of a 26 cm foot) cannot touch from outside, the toe
+                                      # gaps and the creases under the toes, pair with nothing in
+                                      # the graph's fit, either way: scanners bridge them
+                                      # (core.narrow_gaps; ten meshes webbed at 6 / 8 mm, as points:
+                                      # 3.06 / 3.30 -> 2.81 / 3.00 mm). None: every vertex (paper)
     template_up: tuple | None = (0.0, 0.0, 1.0)   # which way is up in the template's own coordinates
                                       # (the floor below it: Blender's Z; FIND's template). A scan
                                       # open round its sole (seen from above only): the template

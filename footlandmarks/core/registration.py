@@ -54,14 +54,15 @@ def blended_normals(N: np.ndarray, RW: np.ndarray) -> np.ndarray:
 
 
 def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, target: TargetSurface,
-              stages: list[Stage], tol: float = 1e-5, progress=None, start=None):
+              stages: list[Stage], tol: float = 1e-5, progress=None, start=None, passive=None):
     """Fit node rotations and translations so the deformed V matches the target.
 
     V: template points in the fit (normalised frame); N their unit normals or None.
     tol: a stage ends when no point moved more than tol (unit-diagonal frame) in an iteration.
     start: (R, T, trace) of an earlier call on the same graph, points and target, to go on
     from (the next stages); the result equals one call with both calls' stages. The earlier
-    arrays and trace are left as they were.
+    arrays and trace are left as they were. passive: per point of V, True for those that
+    pair with nothing either way (core.narrow_gaps), or None.
     Returns (R, T, trace, solver).
     """
     solvers = {}
@@ -71,7 +72,8 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
         if key not in solvers:
             P = V if points is None else V[points]
             solvers[key] = (NodewiseSolver(graph, P, graph.blend(P)),
-                            None if N is None else (N if points is None else N[points]))
+                            None if N is None else (N if points is None else N[points]),
+                            None if passive is None else (passive if points is None else passive[points]))
         return solvers[key]
 
     K = graph.n_nodes
@@ -83,7 +85,7 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
     done = 0
     solver = None
     for stage in stages:
-        solver, Ns = solver_for(stage.points)
+        solver, Ns, Ps = solver_for(stage.points)
         alpha = stage.alpha * len(V) / len(solver.V)
         Vd = solver.deformed(R, T)
         n_it = 0
@@ -91,7 +93,7 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
             RW = solver.blended_rotations(R)
             Nd = blended_normals(Ns, RW) if Ns is not None else None
             tree_d = cKDTree(Vd, balanced_tree=False) if (stage.matching.reverse > 0 or stage.matching.robust) else None
-            c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d)
+            c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d, Ps)
             before = Vd.copy()
             if stage.translation_solves:
                 Vd = solver.solve_translations(R, T, c, rho, alpha, RW=RW)

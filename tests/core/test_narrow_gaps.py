@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from footlandmarks.core import predict_landmarks
+from footlandmarks.core.correspondences import Matching, TargetSurface, correspondences
 from footlandmarks.core.geometry import vertex_normals
 from footlandmarks.core.landmarks import landmark_error
 from footlandmarks.core.narrow_gaps import narrow_gaps, template_length
@@ -50,6 +51,24 @@ def test_the_foot_templates_gaps_are_between_and_under_its_toes(template_5k):
     assert (gaps & near_toes).sum() > 0.85 * gaps.sum()
 
 
+def test_a_gap_point_pairs_with_nothing_either_way():
+    # template points on the scan itself: each pairs with its own scan point both ways, so
+    # a passive point's weight drops to zero and no other point's weight changes
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(800, 3))
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    target = TargetSurface.build(X)
+    m = Matching(tangential=0.1, reverse=1.0, robust=True)
+    passive = rng.random(len(X)) < 0.1
+    c0, rho0, _, _ = correspondences(X, X, target, m)
+    c1, rho1, _, _ = correspondences(X, X, target, m, passive=passive)
+    assert (rho1[passive] == 0).all() and rho0[passive].min() > 1.0
+    np.testing.assert_allclose(rho1[~passive], rho0[~passive])
+    np.testing.assert_allclose(c1[~passive], c0[~passive])
+    c2, rho2, _, _ = correspondences(X, X, target, m, passive=np.zeros(len(X), bool))
+    np.testing.assert_array_equal(rho2, rho0)
+
+
 @pytest.fixture(scope="module")
 def webbed_case(standard_dir, template_5k):
     """case_011 (a mesh) with its toe gaps bridged by an 8 mm closing, as bare points."""
@@ -83,7 +102,7 @@ def test_a_webbed_scans_toes_are_fitted_without_the_templates_gaps(webbed_case, 
         err[gap_radius] = landmark_error(r.landmarks, g, to_mm)[0]
     whole = landmark_error(predict_landmarks(V, lm, mesh.vertices, template_faces=F,
                                              target_faces=mesh.faces).landmarks, g, to_mm)[0]
-    assert err[0.023] < err[None] - 1.0          # measured 5.4 -> ~2.4 mm
+    assert err[0.023] < err[None] - 1.0          # measured 4.39 -> 2.65 mm (whole mesh 1.9)
     assert err[0.023] < whole + 1.0
 
 
