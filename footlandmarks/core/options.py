@@ -194,6 +194,8 @@ class Options:
             problems.append("template_side must be 'left', 'right' or None")
         if self.rim_band is not None and not 0.0 <= self.rim_band < 1.0:
             problems.append("rim_band must be within [0, 1) (or None: fit all of the template)")
+        if self.gap_radius is not None and not 0.0 <= self.gap_radius <= 0.1:
+            problems.append("gap_radius must be within [0, 0.1] template lengths (or None: no gaps)")
         if self.max_bending is not None and not self.max_bending > 0:
             problems.append("max_bending must be positive (or None: never warn)")
         if self.scale_bounds is not None and not (

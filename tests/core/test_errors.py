@@ -88,6 +88,9 @@ def test_bad_options_and_method(good):
         predict_landmarks(V, lm, V, affine_iterations=0)
     with pytest.raises(InputError, match="max_scan_points"):
         predict_landmarks(V, lm, V, max_scan_points=5)
+    for radius in (-0.01, 0.5, float("nan")):
+        with pytest.raises(InputError, match="gap_radius must be within"):
+            predict_landmarks(V, lm, V, gap_radius=radius)
     for up in [(0, 0, 0), (0, 1), (0, float("nan"), 1), ("z", 0, 1)]:
         with pytest.raises(InputError, match="template_up must be None or a direction"):
             predict_landmarks(V, lm, V, template_up=up)

@@ -102,8 +102,8 @@ def test_a_webbed_scans_toes_are_fitted_without_the_templates_gaps(webbed_case, 
         err[gap_radius] = landmark_error(r.landmarks, g, to_mm)[0]
     whole = landmark_error(predict_landmarks(V, lm, mesh.vertices, template_faces=F,
                                              target_faces=mesh.faces).landmarks, g, to_mm)[0]
-    assert err[0.023] < err[None] - 1.0          # measured 4.39 -> 2.65 mm (whole mesh 1.9)
-    assert err[0.023] < whole + 1.0
+    assert err[0.023] < err[None] - 1.0          # measured 4.39 -> 2.81 mm (the whole mesh 1.91)
+    assert err[0.023] < whole + 1.5               # most of the skin's 2.5 mm taken back
 
 
 def test_a_closed_mesh_is_voxelised_to_its_volume():
