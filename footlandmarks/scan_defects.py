@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.geometry import faces_within, rotation_about
+from .core.geometry import faces_within, median_spacing, rotation_about
 from .core.rigid import weighted_similarity
 
 
@@ -62,7 +62,7 @@ def cut_ankle(points, faces, truth_landmarks, template_landmarks, height, cap=Tr
         return T.apply(Y), F
     rim = Y[Y[:, 2] > z_cut - 0.004]
     outline = Delaunay(rim[ConvexHull(rim[:, :2]).vertices, :2])
-    spacing = float(np.median(cKDTree(Y).query(Y, k=2)[0][:, 1]))
+    spacing = median_spacing(cKDTree(Y), Y)
     lo, hi = rim[:, :2].min(axis=0), rim[:, :2].max(axis=0)
     g = np.stack(np.meshgrid(np.arange(lo[0], hi[0], spacing), np.arange(lo[1], hi[1], spacing)),
                  axis=-1).reshape(-1, 2)
@@ -158,10 +158,9 @@ def webbed_toes(points, faces, truth_landmarks, template_landmarks, radius=0.005
     from scipy.spatial import cKDTree
     Xt, T = upright(points, truth_landmarks, template_landmarks)
     solid, lo = _voxelised(Xt, np.asarray(faces), voxel, radius + 4 * voxel)
-    grown = ndimage.distance_transform_edt(~solid) <= radius / voxel
-    closed = ndimage.distance_transform_edt(grown) > radius / voxel
+    depth = ndimage.distance_transform_edt(~solid)              # cells off the foot's own
+    closed = ndimage.distance_transform_edt(depth <= radius / voxel) > radius / voxel
     to_outside = ndimage.distance_transform_edt(closed)         # in cells
-    depth = ndimage.distance_transform_edt(~solid)
     tips = T.inverse().apply(np.array([v for k, v in truth_landmarks.items() if k.endswith("_tip")]))
     at_toes = cKDTree(tips)
     cell = np.clip(np.floor((Xt - lo) / voxel).astype(int), 0, np.array(solid.shape) - 1)
@@ -171,7 +170,7 @@ def webbed_toes(points, faces, truth_landmarks, template_landmarks, radius=0.005
     S = lo + (np.argwhere(closed & (to_outside <= 1.0) & (depth > 1.5)) + 0.5) * voxel
     S = S[at_toes.query(S)[0] < reach]
     rng = np.random.default_rng(seed)
-    spacing = float(np.median(cKDTree(Xt).query(Xt, k=2)[0][:, 1]))
+    spacing = median_spacing(cKDTree(Xt), Xt)
     S = S[rng.random(len(S)) < min(1.0, 0.8 * (voxel / spacing) ** 2)]   # a cell ~ voxel^2 of skin
     S = S + rng.normal(0.0, 3e-4, S.shape)
     return T.apply(np.vstack([Xt[~buried], S]))
