@@ -1,5 +1,5 @@
 """Scanner defects added to footbench cases: more leg, less ankle, a floor, a second foot, a hole or
-many, noise.
+many, an end cut off, noise.
 
 footbench's targets are clean whole feet cut like the template. Real scans
 reach higher up the leg or are cut lower at the ankle (often closed there with a flat
@@ -111,6 +111,18 @@ def add_other_foot(points, truth_landmarks, other, other_truth, template_landmar
     Ot = upright(other, other_truth, template_landmarks)[0] * [1.0, -1.0, 1.0]
     Ot += [0.0, Xt[:, 1].max() - Ot[:, 1].min() + gap, Xt[:, 2].min() - Ot[:, 2].min()]
     return T.apply(np.vstack([Xt, Ot]))
+
+
+def cut_end(points, faces, truth_landmarks, template_landmarks, length, end="toes"):
+    """(points, faces) without the `length` (m) of the foot at one end, "toes" or "heel", cut
+    square to its long axis (the template's x once stood up): what a scanner's field of view,
+    or a platform the foot overhangs, leaves out. Open, never capped; faces keep only their
+    triangles whose three corners remain (None stays None)."""
+    if end not in ("toes", "heel"):
+        raise ValueError(f"end must be 'toes' or 'heel', not {end!r}")
+    x = upright(points, truth_landmarks, template_landmarks)[0][:, 0]
+    keep = x <= x.max() - length if end == "toes" else x >= x.min() + length
+    return points[keep], faces_within(faces, keep)
 
 
 def cut_hole(points, faces, centre, radius):

@@ -27,6 +27,8 @@ next to the clean cases, with the median seconds per case:
         --heights 0.1 --facing-down=-0.3
     .venv/bin/python tools/scan_defects.py webbed ../shared/footbench/standard --cases 10 \\
         --radii 0.004,0.006,0.008
+    .venv/bin/python tools/scan_defects.py end ../shared/footbench/standard --cases 10 \\
+        --lengths 0.01,0.02
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
@@ -36,9 +38,11 @@ the vertices facing down past a limit left out (a foot standing on an opaque flo
 mesh and as bare points; `cut-sole` cuts at each height (open and capped) and then takes the
 sole away (the first `--facing-down` limit), on mesh cases; `webbed` bridges the toe gaps of
 mesh cases with a skin (a morphological closing of each `--radii`) and registers them as bare
-points, next to the same vertices without the skin ("clean, points"). A hole is
-cut around a true landmark; the table then also says how often that landmark was flagged
-as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
+points, next to the same vertices without the skin ("clean, points"); `end` cuts `--lengths`
+off the toes and off the heel, square to the foot's long axis (a scanner's field of view),
+on mesh cases, as meshes and as bare points. A hole is
+cut around a true landmark (`end`: the big toe's tip, the heel); the table then also says
+how often that landmark was flagged as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
 *mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
 random points of each *mesh* case, `--draws` sets of them per case. `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
@@ -117,6 +121,15 @@ def settings(a, other):
         for r in _floats(a.radius_list):
             out.append((f"toes webbed, r={1000 * r:.0f} mm", lambda m, g, lm, r=r: (
                 scan_defects.webbed_toes(m.vertices, m.faces, g, lm, r), None), None))
+    elif a.defect == "end":
+        out.append(("clean, points", lambda m, g, lm: (m.vertices, None), None))
+        for end, length in itertools.product(("toes", "heel"), _floats(a.lengths)):
+            label = f"{1000 * length:.0f} mm off the {end}"
+            name = "big_toe_tip" if end == "toes" else "heel"      # the landmark it takes first
+            out.append((label, lambda m, g, lm, e=end, n=length: scan_defects.cut_end(
+                m.vertices, m.faces, g, lm, n, e), name))
+            out.append((label + ", points", lambda m, g, lm, e=end, n=length: (scan_defects.cut_end(
+                m.vertices, m.faces, g, lm, n, e)[0], None), name))
     elif a.defect == "holes":
         for n in _floats(a.count):
             for d in range(a.draws):
@@ -138,7 +151,7 @@ def _floats(text):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
-                                           "winding", "sole", "holes", "cut-sole", "webbed"])
+                                           "winding", "sole", "holes", "cut-sole", "webbed", "end"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -150,6 +163,7 @@ def main(argv=None):
     ap.add_argument("--radius", type=float, help="hole radius (m; hole 0.03, holes 0.006)")
     ap.add_argument("--radii", dest="radius_list", default="0.004,0.006",
                     help="webbed: closing radii (m): the gaps narrower than that filled")
+    ap.add_argument("--lengths", default="0.01,0.02", help="end: how much of the foot is cut off (m)")
     ap.add_argument("--count", default="20,60", help="holes: holes per case")
     ap.add_argument("--draws", type=int, default=2, help="holes: sets of holes per case")
     ap.add_argument("--sigmas", default="0.001,0.002,0.003", help="noise added, per axis (m)")
@@ -171,7 +185,7 @@ def main(argv=None):
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
     at = {label: [] for label, _, _ in rows}          # the landmark a hole is cut round: its error
-    if a.defect in ("winding", "sole", "holes", "cut-sole", "webbed") or a.as_points:
+    if a.defect in ("winding", "sole", "holes", "cut-sole", "webbed", "end") or a.as_points:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:
@@ -193,7 +207,7 @@ def main(argv=None):
                 at[label].append(per[name])
         print(cid, "  ".join(f"{e[-1]:.2f}" for e in errors.values()), flush=True)
     print(f"\n{'setting':34s} mean / median / max mm (fail)  s/case"
-          + ("  flagged  its landmark mm" if a.defect == "hole" else ""))
+          + ("  flagged  its landmark mm" if a.defect in ("hole", "end") else ""))
     for label, _, name in rows:
         e = np.array(errors[label])
         line = (f"{label:34s} {e.mean():5.2f} / {np.median(e):5.2f} / {e.max():6.1f} ({int((e > 15).sum())})"

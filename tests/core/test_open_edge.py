@@ -13,7 +13,7 @@ from footlandmarks.core.correspondences import Matching, TargetSurface, correspo
 from footlandmarks.core.geometry import (faces_within, open_edge_extents, open_edge_vertices, oriented_normals,
                                          rotation_about, vertex_normals)
 from footlandmarks.core.landmarks import landmark_error
-from footlandmarks.scan_defects import cut_ankle, without_sole
+from footlandmarks.scan_defects import cut_ankle, cut_end, upright, without_sole
 from tests.conftest import load_case
 
 
@@ -120,6 +120,39 @@ def test_a_scan_cut_at_the_ankle_and_missing_its_sole_keeps_its_sole(template_5k
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < 5.5
     assert any("cut lower at the ankle" in w for w in r.warnings)
+
+
+def test_cut_end_takes_that_much_off_one_end_square_to_the_foot(template_5k, standard_dir):
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_006")
+    x = upright(m.vertices, truth["landmarks"], lm)[0][:, 0]
+    for end in ("toes", "heel"):
+        X, FX = cut_end(m.vertices, m.faces, truth["landmarks"], lm, 0.03, end)
+        xs = upright(X, truth["landmarks"], lm)[0][:, 0]
+        if end == "toes":
+            assert np.isclose(xs.max(), x[x <= x.max() - 0.03].max()) and xs.min() == x.min()
+        else:
+            assert np.isclose(xs.min(), x[x >= x.min() + 0.03].min()) and xs.max() == x.max()
+        assert len(FX) and FX.max() < len(X) and open_edge_vertices(len(X), FX).any()
+    assert cut_end(m.vertices, None, truth["landmarks"], lm, 0.02)[1] is None
+    with pytest.raises(ValueError, match="toes"):
+        cut_end(m.vertices, m.faces, truth["landmarks"], lm, 0.02, "ankle")
+
+
+@pytest.mark.parametrize("end, bound", [("toes", 4.0), ("heel", 3.5)])
+def test_a_mesh_cut_short_at_one_end_keeps_the_template_s_length_there(template_5k, standard_dir,
+                                                                       end, bound):
+    """A scanner's field of view (or a platform the foot overhangs) cuts 3 cm off the toes or
+    the heel, leaving an open edge: the template past it pairs with nothing and keeps its
+    length, so the landmarks there are extrapolated (and flagged) instead of pulled back onto
+    the cut. case_006: toes 2.89 mm (5.46 with skip_open_edge off), heel 2.22 (4.54); ten
+    such meshes 3.27 / 3.02 (5.66 / 4.52), `tools/scan_defects.py end`."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_006")
+    X, FX = cut_end(m.vertices, m.faces, truth["landmarks"], lm, 0.03, end)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < bound
+    assert not r.landmark_in_scan["big_toe_tip" if end == "toes" else "heel"]
 
 
 def sphere_mesh(n, seed):
