@@ -40,9 +40,9 @@ sole away (the first `--facing-down` limit), on mesh cases; `webbed` bridges the
 mesh cases with a skin (a morphological closing of each `--radii`) and registers them as bare
 points, next to the same vertices without the skin ("clean, points"); `end` cuts `--lengths`
 off the toes and off the heel, square to the foot's long axis (a scanner's field of view),
-on mesh cases, as meshes and as bare points. A hole is
-cut around a true landmark (`end`: the big toe's tip, the heel); the table then also says
-how often that landmark was flagged as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
+on mesh cases, as meshes and as bare points. A hole is cut around a true landmark (`end`:
+the big toe's tip, the heel); the table then also says how often that landmark was flagged
+as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
 *mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
 random points of each *mesh* case, `--draws` sets of them per case. `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop).
