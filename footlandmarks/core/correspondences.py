@@ -123,7 +123,7 @@ class Matching:
 
 
 def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface, m: Matching,
-                    tree_d: cKDTree | None = None, passive: np.ndarray | None = None):
+                    tree_d: cKDTree | None = None, passive: np.ndarray | None = None, nearest=None):
     """Targets c (n, 3) and weights rho (n,) for the deformed template points Vd.
 
     Nd: unit normals of the deformed template points (for the facing test and
@@ -136,17 +136,21 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
     passive: per template point, True for those that pair with nothing, neither their own
     pair nor a scan point whose closest template point they are (the template's narrow
     gaps: a scan point there is the gap's own surface or a skin across it).
+    nearest: (core.warm_nearest.MovingQueries on target's tree, MovingData on its pulling
+    points) kept across the iterations of one fit: the same pairs, found with fewer searches.
     Returns (c, rho, forward distances, nu or None).
     """
     n = len(Vd)
-    d, j = target.tree.query(Vd)
+    d, j = target.tree.query(Vd) if nearest is None else nearest[0].query(Vd)
     x = target.points[j]
     rho = np.ones(n)
     nu = None
     rev = None
     if m.reverse > 0 or m.robust:
-        tree_d = tree_d or cKDTree(Vd)
-        rev = tree_d.query(target.pull_points)
+        if nearest is None:
+            rev = (tree_d or cKDTree(Vd)).query(target.pull_points)
+        else:
+            rev = nearest[1].query(Vd, tree_d)
     if m.robust:
         nu = max(m.nu_factor * float(np.median(rev[0])), 1.5 * target.spacing)
         rho *= np.exp(-(d * d) / (2.0 * nu * nu))

@@ -11,9 +11,9 @@ import copy
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .correspondences import Matching, TargetSurface, correspondences
+from .warm_nearest import MovingData, MovingQueries
 from .graph import DeformationGraph
 from .nonrigid import NodewiseSolver
 
@@ -73,7 +73,8 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
             P = V if points is None else V[points]
             solvers[key] = (NodewiseSolver(graph, P, graph.blend(P)),
                             None if N is None else (N if points is None else N[points]),
-                            None if passive is None else (passive if points is None else passive[points]))
+                            None if passive is None else (passive if points is None else passive[points]),
+                            (MovingQueries(target.tree, target.points), MovingData(target.pull_points)))
         return solvers[key]
 
     K = graph.n_nodes
@@ -85,15 +86,14 @@ def fit_graph(graph: DeformationGraph, V: np.ndarray, N: np.ndarray | None, targ
     done = 0
     solver = None
     for stage in stages:
-        solver, Ns, Ps = solver_for(stage.points)
+        solver, Ns, Ps, nearest = solver_for(stage.points)
         alpha = stage.alpha * len(V) / len(solver.V)
         Vd = solver.deformed(R, T)
         n_it = 0
         for _ in range(stage.iterations):
             RW = solver.blended_rotations(R)
             Nd = blended_normals(Ns, RW) if Ns is not None else None
-            tree_d = cKDTree(Vd, balanced_tree=False) if (stage.matching.reverse > 0 or stage.matching.robust) else None
-            c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, tree_d, Ps)
+            c, rho, d, nu = correspondences(Vd, Nd, target, stage.matching, passive=Ps, nearest=nearest)
             before = Vd.copy()
             if stage.translation_solves:
                 Vd = solver.solve_translations(R, T, c, rho, alpha, RW=RW)

@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from .geometry import Similarity, pca_frame, rotation_about
 from .gmm import posterior, sqdist
+from .warm_nearest import MovingData, MovingQueries
 
 
 def weighted_similarity(Y: np.ndarray, X: np.ndarray, w: np.ndarray | None = None,
@@ -184,13 +185,22 @@ def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9,
 
 
 def closest_both_ways(X: np.ndarray, TY: np.ndarray, tree_x: cKDTree | None = None,
-                      X_rev: np.ndarray | None = None):
+                      X_rev: np.ndarray | None = None, nearest=None):
     """(d1, j, d2, i): TY's distances to and indices of their closest X, and X_rev's (default
     all of X) to and of their closest TY. The one two-way query behind the symmetric scores
-    and pairs; TY's tree is throw-away (it moves every call), so it is built unbalanced."""
+    and pairs; TY's tree is throw-away (it moves every call), so it is built unbalanced.
+    nearest: ``two_way_nearest(X, tree_x, X_rev)``, kept over the iterations of one ICP."""
+    if nearest is not None:
+        return (*nearest[0].query(TY), *nearest[1].query(TY))
     d1, j = (tree_x or cKDTree(X)).query(TY)
     d2, i = cKDTree(TY, balanced_tree=False).query(X if X_rev is None else X_rev)
     return d1, j, d2, i
+
+
+def two_way_nearest(X: np.ndarray, tree_x: cKDTree | None = None, X_rev: np.ndarray | None = None):
+    """The searches of ``closest_both_ways`` for an ICP whose moved points TY change a little
+    per iteration (core.warm_nearest: the same pairs, fewer searches)."""
+    return (MovingQueries(tree_x or cKDTree(X), X), MovingData(X if X_rev is None else X_rev))
 
 
 def _trimmed_mean(d, trim):
@@ -249,13 +259,14 @@ def icp_scaled(X: np.ndarray, Y: np.ndarray, init: Similarity, max_iter: int = 5
     Returns (transform, mean distance, iterations).
     """
     tree = tree or cKDTree(X)
+    nearest = MovingQueries(tree, X)
     T = init
     prev = np.inf
     it = 0
     err = np.inf
     for it in range(1, max_iter + 1):
         TY = T.apply(Y)
-        d, j = tree.query(TY)
+        d, j = nearest.query(TY)
         keep = np.ones(len(Y), bool)
         if trim < 1.0:
             keep = d <= np.quantile(d, trim)
@@ -367,10 +378,11 @@ def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: i
     X_rev: the scan points paired in the direction X -> Y (default all of X).
     """
     tree_x = tree_x or cKDTree(X)
+    nearest = two_way_nearest(X, tree_x, X_rev)
     A = init
     prev = np.inf
     for _ in range(max_iter):
-        src, dst, err = symmetric_pairs(X, Y, A.apply(Y), trim, tree_x, X_rev)
+        src, dst, err = symmetric_pairs(X, Y, A.apply(Y), trim, tree_x, X_rev, nearest)
         H = np.hstack([src, np.ones((len(src), 1))])
         sol, *_ = np.linalg.lstsq(H, dst, rcond=None)
         A = Affine(sol[:3].T, sol[3])
@@ -381,17 +393,17 @@ def icp_affine_symmetric(X: np.ndarray, Y: np.ndarray, init: Affine, max_iter: i
 
 
 def symmetric_pairs(X: np.ndarray, Y: np.ndarray, TY: np.ndarray, trim: float,
-                    tree_x: cKDTree | None = None, X_rev: np.ndarray | None = None):
+                    tree_x: cKDTree | None = None, X_rev: np.ndarray | None = None, nearest=None):
     """Closest-point pairs both ways between X and the moved points TY (= map(Y)).
 
     Every moved y is paired with its closest x and every x with its closest
     moved y; the worst 1 - trim of each direction are left out. Returns
     (source points in Y's frame, their partners in X, mean kept distance of the
     two directions summed), ready for a least-squares map Y -> X. X_rev: the points of X
-    paired in the direction X -> TY (default all of X).
+    paired in the direction X -> TY (default all of X). nearest: see ``closest_both_ways``.
     """
     Xr = X if X_rev is None else X_rev
-    d1, j, d2, i = closest_both_ways(X, TY, tree_x, Xr)
+    d1, j, d2, i = closest_both_ways(X, TY, tree_x, Xr, nearest)
     k1, k2 = d1 <= np.quantile(d1, trim), d2 <= np.quantile(d2, trim)
     src = np.vstack([Y[k1], Y[i[k2]]])
     dst = np.vstack([X[j[k1]], Xr[k2]])
