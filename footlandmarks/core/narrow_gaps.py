@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .partial import principal_coordinates
+
 PENETRATION = 0.15       # the ball must take in other surface by this share of its radius: a
                          # mesh's vertex normals tilt by some degrees, and a neighbour one
                          # spacing away then sits a little inside the ball on flat surface
@@ -41,6 +43,4 @@ def narrow_gaps(V: np.ndarray, N: np.ndarray, radius: float, at: np.ndarray | No
 
 def template_length(V: np.ndarray) -> float:
     """The template's extent along its longest principal axis (heel to toe for a foot)."""
-    C = V - V.mean(axis=0)
-    axis = np.linalg.svd(C, full_matrices=False)[2][0]
-    return float(np.ptp(C @ axis))
+    return float(np.ptp(principal_coordinates(V)[:, 0]))

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .correspondences import Matching, TargetSurface, correspondences
-from .warm_nearest import MovingData, MovingQueries
 from .graph import DeformationGraph
 from .nonrigid import NodewiseSolver
+from .warm_nearest import MovingData, MovingQueries
 
 
 @dataclass

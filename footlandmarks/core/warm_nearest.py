@@ -38,6 +38,14 @@ def _two_nearest(tree: cKDTree, Q: np.ndarray):
     return d[:, 0], j[:, 0], d[:, 1]
 
 
+def _keep_or_search(d, partner, bound, search):
+    """In place: the partners whose new distance d beats the bound on every other candidate
+    stay; the rest come from search(rows) -> (d, partner, second-nearest distance)."""
+    redo = np.flatnonzero(~(d < bound - SLACK))
+    if len(redo):
+        d[redo], partner[redo], bound[redo] = search(redo)
+
+
 class MovingQueries:
     """Nearest points of a fixed set (its k-d tree) for query points that move between calls."""
 
@@ -53,12 +61,8 @@ class MovingQueries:
             self._last = (Q.copy(), j.copy(), d2)
             return d, j
         Q0, j, d2 = last
-        moved = _norm(Q - Q0)
-        d = _norm(Q - self.points[j])
-        d2 = d2 - moved
-        redo = np.flatnonzero(~(d < d2 - SLACK))
-        if len(redo):
-            d[redo], j[redo], d2[redo] = _two_nearest(self.tree, Q[redo])
+        d, d2 = _norm(Q - self.points[j]), d2 - _norm(Q - Q0)
+        _keep_or_search(d, j, d2, lambda rows: _two_nearest(self.tree, Q[rows]))
         self._last = (Q.copy(), j, d2)
         return d, j.copy()
 
@@ -79,12 +83,8 @@ class MovingData:
             self._last = (V.copy(), i.copy(), d2)
             return d, i
         V0, i, d2 = last
-        moved = float(_norm(V - V0).max())
-        d = _norm(self.queries - V[i])
-        d2 = d2 - moved
-        redo = np.flatnonzero(~(d < d2 - SLACK))
-        if len(redo):
-            d[redo], i[redo], d2[redo] = _two_nearest(tree or cKDTree(V, balanced_tree=False),
-                                                      self.queries[redo])
+        d, d2 = _norm(self.queries - V[i]), d2 - float(_norm(V - V0).max())
+        _keep_or_search(d, i, d2, lambda rows: _two_nearest(tree or cKDTree(V, balanced_tree=False),
+                                                            self.queries[rows]))
         self._last = (V.copy(), i, d2)
         return d, i.copy()
