@@ -162,9 +162,10 @@ def correspondences(Vd: np.ndarray, Nd: np.ndarray | None, target: TargetSurface
         # over what the scanner never saw (a sole, a hole): pulled to the edge, it drags the
         # template's unseen part up onto the scan's walls (soles left out: 6.9 -> 3.7 mm)
         rho[target.edge[j]] = 0.0
-    elif target.border is not None:
-        # a bare cloud's edge is not known, but a pair's own side tells it (a 3 cm hole at the
-        # heel of ten clouds: 4.00 -> 3.77 mm with this alone)
+    if target.border is not None:
+        # a bare cloud's edge is not known (but for an end cut off, core.cloud_ends), but a
+        # pair's own side tells it (a 3 cm hole at the heel of ten clouds: 4.00 -> 3.77 mm
+        # with this alone)
         rho[beyond(Vd, j, target)] = 0.0
     if passive is not None:
         rho[passive] = 0.0

@@ -1,0 +1,88 @@
+"""A bare point cloud cut short at the toes or the heel: its end is a wall, not a cap.
+
+A foot's ends are round: the points within a few spacings of a cloud's extreme along the foot's
+long axis face along that axis (the toe tips, the back of the heel). A scanner's field of view,
+or a platform the foot overhangs, cuts the foot square off instead, and the cloud then ends in
+the walls of the section, facing across the axis. There its last ring of points stands for a
+mesh's open edge (core.open_edge): the pairs onto it are dropped and the template past it is
+left out of the fit, as for a mesh cut the same way. Without it the template past the cut
+paired with the last ring and was pulled in (2 cm off the toes of ten clouds: the big toe's
+tip 15 mm off; docs/method-notes.md, "A cloud cut short at one end").
+
+Told apart on footbench's clouds and on ten mesh cases given as bare vertices, at the rigid
+pose (docs/method-notes.md): the share of an end's points facing across (WALL_COS) is at most
+0.25 at whole toes and 0.45 at whole heels, 0.61-0.91 with 2 cm off the toes.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+SURFACE_REACH = 2.5   # a point whose farthest of its k neighbours lies this many times farther
+                      # than the cloud's median is not on the surface (an outlier: an end must not
+                      # be read off those); a border's half-disc reaches ~1.4 times as far
+BAND = 3.0            # spacings behind the surface's extreme along the axis: the end's points
+MIN_BAND = 10         # an end of fewer points tells nothing
+WALL_COS = 0.5        # a point whose normal is within 60 degrees of square to the axis faces across
+WALL_SHARE = 0.5      # an end with this share of its points facing across is a cut
+RING_DEPTH = 8.0      # spacings behind the extreme that a cut's last ring may reach (a ring on a
+                      # section a few degrees off square to the template's axis)
+AHEAD_COS = 0.5       # a wall point with none of its neighbours within 60 degrees of the way to the
+                      # end (along its tangent plane) is on the last ring: its neighbours along the
+                      # ring lie across that way, an inner point's ahead of it too
+MIN_RING = 8          # ring points that fix the cut's plane (fewer: square to the axis through them)
+PLANE_TILT = 0.87     # a plane fitted further than 30 degrees from square to the axis is not a cut's
+RING_COS = 0.8        # ... and not facing along the axis (a whole toe's tip just behind the plane)
+AHEAD_M = 0.5         # ... or with no neighbour this far beyond it across the plane (spacings)
+RING_BAND = 1.5       # spacings: the wall points this close to the cut's plane (or past it) are its ring
+
+
+def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, spacing: float,
+             axis: np.ndarray) -> tuple[np.ndarray, list[float]] | None:
+    """(per point: on the last ring of an end cut square off, [the sign of each such end along
+    axis]), or None where both ends are round. normals: unit, sides arbitrary; neighbours:
+    each point's k nearest (itself first), as core.cloud_border.CloudBorder holds them; axis:
+    the foot's long axis (the template's, at the rigid pose)."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    reach = np.linalg.norm(points[neighbours[:, -1]] - points, axis=1)
+    surface = reach < SURFACE_REACH * np.median(reach)
+    if surface.sum() < MIN_BAND:
+        return None
+    h = points @ axis
+    across = np.abs(normals @ axis) < WALL_COS
+    ring = np.zeros(len(points), bool)
+    ends = []
+    for sign in (1.0, -1.0):
+        hs = sign * h
+        top = hs[surface].max()
+        band = surface & (hs > top - BAND * spacing)
+        if band.sum() < MIN_BAND or across[band].mean() < WALL_SHARE:
+            continue
+        ends.append(sign)
+        cand = np.flatnonzero(surface & across & (hs > top - RING_DEPTH * spacing))
+        n = normals[cand]
+        u = sign * (axis - (n @ axis)[:, None] * n)          # towards the end, along the surface
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        r = points[neighbours[cand, 1:]] - points[cand, None, :]
+        ahead = np.einsum("ikj,ij->ik", r, u) > AHEAD_COS * np.linalg.norm(r, axis=2)
+        last = cand[~ahead.any(axis=1)]
+        if not len(last):
+            continue
+        # the points ahead-free are some of the ring (a jagged ring's points have a neighbour a
+        # little ahead) and a few inner points of a random cloud's sparser patches; the cut is a
+        # plane, which the ring's fix (fitted twice, the second time on those near the first),
+        # and the ring is the wall along it
+        m = sign * axis
+        for _ in range(2):
+            c = points[last].mean(axis=0)
+            if len(last) >= MIN_RING:
+                w = np.linalg.svd(points[last] - c, full_matrices=False)[2][2]
+                w = w if sign * (w @ axis) > 0 else -w
+                m = w if sign * (w @ axis) >= PLANE_TILT else sign * axis
+            last = last[(points[last] - c) @ m > -RING_BAND * spacing]
+        on = np.flatnonzero(surface & ((points - c) @ m > -RING_BAND * spacing))
+        # the wall along the plane, and where the cut passes through a toe's round tip (facing
+        # along the axis) the points with nothing beyond them (a whole tip just behind the
+        # plane has its own apex ahead of the rest)
+        beyond = np.einsum("ikj,j->ik", points[neighbours[on, 1:]] - points[on, None, :], m).max(axis=1)
+        ring[on[(np.abs(normals[on] @ axis) < RING_COS) | (beyond < AHEAD_M * spacing)]] = True
+    return (ring, ends) if ends and ring.any() else None
