@@ -29,6 +29,8 @@ RING_DEPTH = 8.0      # spacings behind the extreme that a cut's last ring may r
 AHEAD_COS = 0.5       # a wall point with none of its neighbours within 60 degrees of the way to the
                       # end (along its tangent plane) is on the last ring: its neighbours along the
                       # ring lie across that way, an inner point's ahead of it too
+MIN_SEEDS = 10        # a cut's end has at least this many (whole ends: 0-12, mostly under 10, on
+                      # a dense 30k-point cloud with outliers; cut ends 15-150)
 MIN_RING = 8          # ring points that fix the cut's plane (fewer: square to the axis through them)
 PLANE_TILT = 0.87     # a plane fitted further than 30 degrees from square to the axis is not a cut's
 RING_COS = 0.8        # ... and not facing along the axis (a whole toe's tip just behind the plane)
@@ -36,28 +38,58 @@ AHEAD_M = 0.5         # ... or with no neighbour this far beyond it across the p
 RING_BAND = 1.5       # spacings: the wall points this close to the cut's plane (or past it) are its ring
 
 
+def long_axis(V: np.ndarray) -> np.ndarray:
+    """The foot's long axis: the principal axis of the template V as placed. (Its footprint's
+    axis, across the template's up, is closer to square to a cut square to the foot, but read
+    the ten cut meshes' vertices worse: 1 cm off the toes 3.14 mm against 2.92, the five cuts
+    0.07 mm worse on average, random clouds 0.05 better.)"""
+    return np.linalg.svd(V - V.mean(axis=0), full_matrices=False)[2][0]
+
+
+def _surface(points, neighbours):
+    """Per point: on the surface, not an outlier (its k neighbours within SURFACE_REACH times
+    the cloud's median reach)."""
+    reach = np.linalg.norm(points[neighbours[:, -1]] - points, axis=1)
+    return reach < SURFACE_REACH * np.median(reach)
+
+
+def end_walls(points, normals, neighbours, spacing, axis, surface=None):
+    """{sign: (the end's band of points, the share of them facing across the axis, the end's
+    height along sign x axis)} for both ends of the cloud along axis; an end of fewer than MIN_BAND surface points is left out. The
+    end is the MIN_BAND-th farthest surface point, so that a few stray points near the surface
+    do not make it."""
+    surface = _surface(points, neighbours) if surface is None else surface
+    h = points[surface] @ axis
+    idx = np.flatnonzero(surface)
+    out = {}
+    if len(idx) < MIN_BAND:
+        return out
+    across = np.abs(normals[idx] @ axis) < WALL_COS
+    for sign in (1.0, -1.0):
+        hs = sign * h
+        top = np.partition(hs, len(hs) - MIN_BAND)[len(hs) - MIN_BAND]
+        band = hs > top - BAND * spacing
+        if band.sum() >= MIN_BAND:
+            out[sign] = (idx[band], float(across[band].mean()), float(top))
+    return out
+
+
 def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, spacing: float,
              axis: np.ndarray) -> tuple[np.ndarray, list[float]] | None:
     """(per point: on the last ring of an end cut square off, [the sign of each such end along
     axis]), or None where both ends are round. normals: unit, sides arbitrary; neighbours:
     each point's k nearest (itself first), as core.cloud_border.CloudBorder holds them; axis:
-    the foot's long axis (the template's, at the rigid pose)."""
+    the foot's long axis (long_axis of the template at the rigid pose)."""
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    reach = np.linalg.norm(points[neighbours[:, -1]] - points, axis=1)
-    surface = reach < SURFACE_REACH * np.median(reach)
-    if surface.sum() < MIN_BAND:
-        return None
+    surface = _surface(points, neighbours)
     h = points @ axis
     across = np.abs(normals @ axis) < WALL_COS
     ring = np.zeros(len(points), bool)
     ends = []
-    for sign in (1.0, -1.0):
-        hs = sign * h
-        top = hs[surface].max()
-        band = surface & (hs > top - BAND * spacing)
-        if band.sum() < MIN_BAND or across[band].mean() < WALL_SHARE:
+    for sign, (_, wall, top) in end_walls(points, normals, neighbours, spacing, axis, surface).items():
+        if wall < WALL_SHARE:
             continue
-        ends.append(sign)
+        hs = sign * h
         cand = np.flatnonzero(surface & across & (hs > top - RING_DEPTH * spacing))
         n = normals[cand]
         u = sign * (axis - (n @ axis)[:, None] * n)          # towards the end, along the surface
@@ -65,7 +97,7 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
         r = points[neighbours[cand, 1:]] - points[cand, None, :]
         ahead = np.einsum("ikj,ij->ik", r, u) > AHEAD_COS * np.linalg.norm(r, axis=2)
         last = cand[~ahead.any(axis=1)]
-        if not len(last):
+        if len(last) < MIN_SEEDS:
             continue
         # the points ahead-free are some of the ring (a jagged ring's points have a neighbour a
         # little ahead) and a few inner points of a random cloud's sparser patches; the cut is a
@@ -85,4 +117,5 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
         # plane has its own apex ahead of the rest)
         beyond = np.einsum("ikj,j->ik", points[neighbours[on, 1:]] - points[on, None, :], m).max(axis=1)
         ring[on[(np.abs(normals[on] @ axis) < RING_COS) | (beyond < AHEAD_M * spacing)]] = True
+        ends.append(sign)
     return (ring, ends) if ends and ring.any() else None

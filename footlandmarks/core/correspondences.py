@@ -45,9 +45,10 @@ class TargetSurface:
                                      # (reverse pairs); None = all
     sided: np.ndarray | None = None  # per point: its normal's side is known (None: all or none,
                                      # as ``oriented`` says)
-    edge: np.ndarray | None = None   # per point: on the scan mesh's open edge, where forward
-                                     # pairs are dropped (None: not known, as for a point cloud,
-                                     # or not skipped: Options.skip_open_edge)
+    edge: np.ndarray | None = None   # per point: on the scan mesh's open edge (or a cloud's cut
+                                     # end's last ring, core.cloud_ends), where forward pairs are
+                                     # dropped (None: not known, or not skipped:
+                                     # Options.skip_open_edge)
     rim: np.ndarray | None = None    # per point: on a long open edge (a sole's rim), whose reverse
                                      # pairs keep their weight however far (RIM_PULL)
     border: CloudBorder | None = None  # a bare cloud's neighbourhoods, where forward pairs beyond

@@ -34,7 +34,8 @@ def diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
     beside = BESIDE_LIMIT * target.spacing
     over = offsets(LYd, target)[2] <= beside
     if target.edge is not None:
-        # a mesh's open edge is known: a landmark whose nearest scan point is on it lies past it
+        # a mesh's open edge is known (or a cloud's cut end, core.cloud_ends): a landmark whose
+        # nearest scan point is on it lies past it
         # (a lowest heel point under a scan without its sole sits 5 mm beside the wall's edge)
         over &= ~target.edge[target.tree.query(LYd)[1]]
     covered = (d_fit <= near) & (beside_fit <= beside)

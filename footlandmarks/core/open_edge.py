@@ -3,7 +3,9 @@ beyond it is left out of the fit (where the scan is open below, the template tur
 down than its rim), and a sole's long rim pulls the template's lowest seen part down to it
 (docs/method-notes.md, "Scans with an open edge"). Bare points have no edge, but a cloud open
 below is told by its normals, and loses the template turned further down than its lowest one;
-and the template over a hole in a cloud is told by its pairs (core.cloud_border).
+a cloud cut square off at the toes or the heel ends in a wall whose last ring stands for an
+edge (core.cloud_ends); and the template over a hole in a cloud is told by its pairs
+(core.cloud_border).
 """
 from __future__ import annotations
 
@@ -11,10 +13,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .cloud_border import over_holes
-from .cloud_ends import cut_ends
+from .cloud_ends import cut_ends, long_axis
 from .correspondences import TargetSurface
-from .geometry import (median_spacing, open_edge_extents, open_edge_vertices, oriented_normals, pca_frame,
-                       vertex_normals)
+from .geometry import median_spacing, open_edge_extents, open_edge_vertices, oriented_normals, vertex_normals
 from .rigid import weighted_similarity
 
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
@@ -55,7 +56,7 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
             # bare points: no edge to know, but a cloud cut square off at the toes or the heel
             # ends in a wall whose last ring stands for one (core.cloud_ends)
             ends = cut_ends(target.points, target.normals, target.border.neighbours, target.spacing,
-                            pca_frame(Vw)[1][:, 0])
+                            long_axis(Vw))
             if ends is not None:
                 target.edge = ends[0]
                 seen = ~target.edge[target.tree.query(Vw)[1]]
