@@ -28,7 +28,7 @@ next to the clean cases, with the median seconds per case:
     .venv/bin/python tools/scan_defects.py webbed ../shared/footbench/standard --cases 10 \\
         --radii 0.004,0.006,0.008
     .venv/bin/python tools/scan_defects.py end ../shared/footbench/standard --cases 10 \\
-        --lengths 0.01,0.02
+        --lengths 0.01,0.02 [--clouds]
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
@@ -40,7 +40,8 @@ sole away (the first `--facing-down` limit), on mesh cases; `webbed` bridges the
 mesh cases with a skin (a morphological closing of each `--radii`) and registers them as bare
 points, next to the same vertices without the skin ("clean, points"); `end` cuts `--lengths`
 off the toes and off the heel, square to the foot's long axis (a scanner's field of view),
-on mesh cases, as meshes and as bare points. A hole is cut around a true landmark (`end`:
+on mesh cases, as meshes and as bare points (`--clouds`: on the suite's random-sampled point
+clouds instead). A hole is cut around a true landmark (`end`:
 the big toe's tip, the heel); the table then also says how often that landmark was flagged
 as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
 *mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
@@ -122,12 +123,14 @@ def settings(a, other):
             out.append((f"toes webbed, r={1000 * r:.0f} mm", lambda m, g, lm, r=r: (
                 scan_defects.webbed_toes(m.vertices, m.faces, g, lm, r), None), None))
     elif a.defect == "end":
-        out.append(("clean, points", lambda m, g, lm: (m.vertices, None), None))
+        if not a.clouds:
+            out.append(("clean, points", lambda m, g, lm: (m.vertices, None), None))
         for end, length in itertools.product(("toes", "heel"), _floats(a.lengths)):
             label = f"{1000 * length:.0f} mm off the {end}"
             name = "big_toe_tip" if end == "toes" else "heel"      # the landmark it takes first
-            out.append((label, lambda m, g, lm, e=end, n=length: scan_defects.cut_end(
-                m.vertices, m.faces, g, lm, n, e), name))
+            if not a.clouds:
+                out.append((label, lambda m, g, lm, e=end, n=length: scan_defects.cut_end(
+                    m.vertices, m.faces, g, lm, n, e), name))
             out.append((label + ", points", lambda m, g, lm, e=end, n=length: (scan_defects.cut_end(
                 m.vertices, m.faces, g, lm, n, e)[0], None), name))
     elif a.defect == "holes":
@@ -173,6 +176,8 @@ def main(argv=None):
     ap.add_argument("--at", default="heel,arch2,toe3_tip,lateral_extreme,medial_extreme")
     ap.add_argument("--as-points", action="store_true",
                     help="the first N *mesh* cases, given without their faces (bare vertices)")
+    ap.add_argument("--clouds", action="store_true",
+                    help="end: the first N *point-cloud* cases instead (bare points only)")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
     a.radius = a.radius or (0.006 if a.defect == "holes" else 0.03)
@@ -185,7 +190,10 @@ def main(argv=None):
     secs = {label: [] for label, _, _ in rows}
     unseen = {label: 0 for label, _, _ in rows}
     at = {label: [] for label, _, _ in rows}          # the landmark a hole is cut round: its error
-    if a.defect in ("winding", "sole", "holes", "cut-sole", "webbed", "end") or a.as_points:
+    if a.defect == "end" and a.clouds:
+        cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is None),
+                                      a.cases))
+    elif a.defect in ("winding", "sole", "holes", "cut-sole", "webbed", "end") or a.as_points:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:

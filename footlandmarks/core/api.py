@@ -393,7 +393,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     report(0.95, "landmarks")
     if opts.snap_landmarks:
         LYd = snap(LYd, target, Xw, FX)
-    diag = diagnostics(LYd, fit_pts, target, Xw, FX)
+    diag = diagnostics(LYd, fit_pts, target, Xw, FX, whole=Yd[::max(1, len(Yd) // 4000)])
     diag["stretch"] = stretch(Vw, Yd)
     diag["bending"] = bending
     diag["pose_score"] = pose_score if method == "graph" else float("nan")

@@ -19,8 +19,11 @@ BESIDE_LIMIT = 3.0                    # a point whose nearest scan point lies fa
                                       # this many scan spacings is past the scan's edge (diagnostics)
 
 
-def diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
-    """Distances to the scan, which landmarks the scan saw, residual and coverage (working frame)."""
+def diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX, whole=None) -> dict:
+    """Distances to the scan, which landmarks the scan saw, residual and coverage (working frame).
+    whole: points spread over the whole moved template, which the coverage is the share of
+    (default fit_pts): the fit's own points leave out what an open edge or a cut end showed
+    the scan lacks, and a scan without its toes must still say it covers less."""
     dist = surface_distance(LYd, target, Xw, FX)
     d_fit, _, beside_fit = offsets(fit_pts, target)
     d_rev = cKDTree(fit_pts).query(Xw)[0]
@@ -38,7 +41,8 @@ def diagnostics(LYd, fit_pts, target: TargetSurface, Xw, FX) -> dict:
         # nearest scan point is on it lies past it
         # (a lowest heel point under a scan without its sole sits 5 mm beside the wall's edge)
         over &= ~target.edge[target.tree.query(LYd)[1]]
-    covered = (d_fit <= near) & (beside_fit <= beside)
+    d_cover, _, beside_cover = (d_fit, None, beside_fit) if whole is None else offsets(whole, target)
+    covered = (d_cover <= near) & (beside_cover <= beside)
     return {"landmark_distance": dist, "in_scan": (dist <= near) & over,
             "residual": float(np.median(d_fit)), "coverage": float(np.mean(covered)),
             "near": near, "spacing": target.spacing}

@@ -49,7 +49,7 @@ class Options:
                                       # nothing, and the template over a hole is left out (ours;
                                       # a 3 cm hole, five places x ten clouds: 4.41 -> 3.83 mm);
                                       # with skip_open_edge, an end cut square off is read as an
-                                      # open edge (core.cloud_ends; 2 cm off the toes 4.22 -> 3.19)
+                                      # open edge (core.cloud_ends; 2 cm off the toes 4.22 -> 3.23)
     gap_radius: float | None = 0.023  # template vertices a ball of this radius (template lengths:
                                       # 6 mm of a 26 cm foot) cannot touch from outside, the toe
                                       # gaps and the creases under the toes, pair with nothing in

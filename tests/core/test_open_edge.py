@@ -153,6 +153,9 @@ def test_a_mesh_cut_short_at_one_end_keeps_the_template_s_length_there(template_
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
     assert landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0] < bound
     assert not r.landmark_in_scan["big_toe_tip" if end == "toes" else "heel"]
+    # and it says it covers less of the template (over the whole template: the fit's own points
+    # leave the part past the edge out, and said 0.99)
+    assert r.coverage < 0.95
 
 
 def sphere_mesh(n, seed):
