@@ -9,9 +9,11 @@ left out of the fit, as for a mesh cut the same way. Without it the template pas
 paired with the last ring and was pulled in (2 cm off the toes of ten clouds: the big toe's
 tip 15 mm off; docs/method-notes.md, "A cloud cut short at one end").
 
-Told apart on footbench's clouds and on ten mesh cases given as bare vertices, at the rigid
-pose (docs/method-notes.md): the share of an end's points facing across (WALL_COS) is at most
-0.25 at whole toes and 0.45 at whole heels, 0.61-0.91 with 2 cm off the toes.
+Told apart at the rigid pose on both footbench suites' clouds and the standard suite's meshes
+given as bare vertices (docs/method-notes.md, "An end that is a wall"): an end reads as cut
+where half its points face across (whole ends 0.02-0.50, 2 cm off the toes 0.33-0.87) and ten
+or more of its wall's points have nothing ahead of them (whole ends 0-12, at most 4 where half
+face across; cut ends 15-150). No whole cloud of either suite reads as cut.
 """
 from __future__ import annotations
 
@@ -31,11 +33,11 @@ AHEAD_COS = 0.5       # a wall point with none of its neighbours within 60 degre
                       # ring lie across that way, an inner point's ahead of it too
 MIN_SEEDS = 10        # a cut's end has at least this many (whole ends: 0-12, mostly under 10, on
                       # a dense 30k-point cloud with outliers; cut ends 15-150)
-MIN_RING = 8          # ring points that fix the cut's plane (fewer: square to the axis through them)
+MIN_RING = 8          # ring points that fix the cut's plane (fewer: the plane as it was)
 PLANE_TILT = 0.87     # a plane fitted further than 30 degrees from square to the axis is not a cut's
-RING_COS = 0.8        # ... and not facing along the axis (a whole toe's tip just behind the plane)
-AHEAD_M = 0.5         # ... or with no neighbour this far beyond it across the plane (spacings)
-RING_BAND = 1.5       # spacings: the wall points this close to the cut's plane (or past it) are its ring
+RING_BAND = 1.5       # spacings: the points this close to the cut's plane (or past it) are its ring,
+RING_COS = 0.8        # where not facing along the axis (a whole toe's tip just behind the plane),
+AHEAD_M = 0.5         # or with no neighbour this far beyond them across the plane (spacings)
 
 
 def long_axis(V: np.ndarray) -> np.ndarray:
@@ -55,9 +57,9 @@ def _surface(points, neighbours):
 
 def end_walls(points, normals, neighbours, spacing, axis, surface=None):
     """{sign: (the end's band of points, the share of them facing across the axis, the end's
-    height along sign x axis)} for both ends of the cloud along axis; an end of fewer than MIN_BAND surface points is left out. The
-    end is the MIN_BAND-th farthest surface point, so that a few stray points near the surface
-    do not make it."""
+    height along sign x axis)} for both ends of the cloud along axis; an end of fewer than
+    MIN_BAND surface points is left out. The end is the MIN_BAND-th farthest surface point, so
+    that a few stray points near the surface do not make it."""
     surface = _surface(points, neighbours) if surface is None else surface
     h = points[surface] @ axis
     idx = np.flatnonzero(surface)
