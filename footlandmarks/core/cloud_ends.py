@@ -40,14 +40,6 @@ RING_COS = 0.8        # where not facing along the axis (a whole toe's tip just 
 AHEAD_M = 0.5         # or with no neighbour this far beyond them across the plane (spacings)
 
 
-def long_axis(V: np.ndarray) -> np.ndarray:
-    """The foot's long axis: the principal axis of the template V as placed. (Its footprint's
-    axis, across the template's up, is closer to square to a cut square to the foot, but read
-    the ten cut meshes' vertices worse: 1 cm off the toes 3.14 mm against 2.92, the five cuts
-    0.07 mm worse on average, random clouds 0.05 better.)"""
-    return np.linalg.svd(V - V.mean(axis=0), full_matrices=False)[2][0]
-
-
 def _surface(points, neighbours):
     """Per point: on the surface, not an outlier (its k neighbours within SURFACE_REACH times
     the cloud's median reach)."""
@@ -81,7 +73,8 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
     """(per point: on the last ring of an end cut square off, [the sign of each such end along
     axis]), or None where both ends are round. normals: unit, sides arbitrary; neighbours:
     each point's k nearest (itself first), as core.cloud_border.CloudBorder holds them; axis:
-    the foot's long axis (long_axis of the template at the rigid pose)."""
+    the foot's long axis (the template's principal axis at the rigid pose; its footprint's
+    axis was tried, docs/method-notes.md)."""
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     surface = _surface(points, neighbours)
     h = points @ axis

@@ -13,9 +13,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .cloud_border import over_holes
-from .cloud_ends import cut_ends, long_axis
+from .cloud_ends import cut_ends
 from .correspondences import TargetSurface
-from .geometry import median_spacing, open_edge_extents, open_edge_vertices, oriented_normals, vertex_normals
+from .geometry import (median_spacing, open_edge_extents, open_edge_vertices, oriented_normals, pca_frame,
+                       vertex_normals)
 from .rigid import weighted_similarity
 
 RIM_BAND = 0.04        # a cut scan's open edge within this of the template the cut left out
@@ -56,7 +57,7 @@ def mark_open_edge(s, Vw, Xw, target: TargetSurface, fitted, Fw=None, up=None):
             # bare points: no edge to know, but a cloud cut square off at the toes or the heel
             # ends in a wall whose last ring stands for one (core.cloud_ends)
             ends = cut_ends(target.points, target.normals, target.border.neighbours, target.spacing,
-                            long_axis(Vw))
+                            pca_frame(Vw)[1][:, 0])
             if ends is not None:
                 target.edge = ends[0]
                 seen = ~target.edge[target.tree.query(Vw)[1]]
