@@ -11,6 +11,7 @@ reported and skipped; the batch goes on.
 from __future__ import annotations
 
 import csv
+import math
 import os
 import sys
 import time
@@ -141,7 +142,9 @@ def predict_file(templates: list, scan_path: str, options, keep: bool, combine: 
     for n in r.names:
         p = r.landmarks[n]
         row.update({f"{n}_x": p[0], f"{n}_y": p[1], f"{n}_z": p[2],
-                    f"{n}_distance": r.landmark_distance[n], f"{n}_in_scan": int(r.landmark_in_scan[n])})
+                    f"{n}_distance": r.landmark_distance[n], f"{n}_in_scan": int(r.landmark_in_scan[n]),
+                    f"{n}_distortion": r.landmark_distortion.get(n, ""),
+                    f"{n}_distorted": int(r.landmark_distorted.get(n, False))})
         if made["spread"] is not None:
             row[f"{n}_spread"] = made["spread"].get(n, "")
     if not keep:
@@ -156,10 +159,14 @@ def write_result_files(out_dir, name, r, **extra):
     """<name>.landmarks.json (with diagnostics) and <name>.landmarks.csv for one result."""
     write_landmarks_json(os.path.join(out_dir, f"{name}.landmarks.json"), r.landmarks,
                          distance_to_scan=r.landmark_distance, in_scan=r.landmark_in_scan,
+                         distortion={n: v if math.isfinite(v) else None
+                                     for n, v in r.landmark_distortion.items()},
+                         distorted=r.landmark_distorted,
                          fit=r.summary(), measurements={k: m.as_dict() for k, m in r.measurements.items()},
                          **extra)
     write_landmarks_csv(os.path.join(out_dir, f"{name}.landmarks.csv"), r.landmarks,
-                        {"distance_to_scan": r.landmark_distance, "in_scan": r.landmark_in_scan})
+                        {"distance_to_scan": r.landmark_distance, "in_scan": r.landmark_in_scan,
+                         "distortion": r.landmark_distortion, "distorted": r.landmark_distorted})
 
 
 def _remove(ob):

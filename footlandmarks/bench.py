@@ -94,6 +94,10 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
                     tracemalloc.stop()
                 secs.append(dt)
                 per_case[cid] = {"error_mm": err, "seconds": dt, "per_landmark_mm": per_lm}
+                if note is None:
+                    # how unevenly the fit stretched the template around each landmark
+                    # (Result.landmark_distortion; above Options.max_distortion it is warned about)
+                    per_case[cid]["distortion"] = {n: round(v, 4) for n, v in r.landmark_distortion.items()}
                 if note:
                     per_case[cid]["error"] = note
                 bar.step(f"{mname} {res} {cid} {err:.1f} mm")

@@ -5,6 +5,7 @@ write the answer into new objects. The user's template and scan are only read;
 every result goes into a new collection.
 """
 
+import math
 import os
 import sys
 import time
@@ -232,7 +233,9 @@ def _write_result(target, t, X, FX, result, collection_name, spread, quality) ->
     template's): landmark Empties, the shape-keyed fit, what was left out, in a new collection."""
     col = convert.new_collection(collection_name)
     extra = {"distance_to_scan": result.landmark_distance,
-             "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()}}
+             "in_scan": {n: int(v) for n, v in result.landmark_in_scan.items()},
+             "distortion": {n: v for n, v in result.landmark_distortion.items() if math.isfinite(v)},
+             "distorted": {n: int(v) for n, v in result.landmark_distorted.items()}}
     if spread is not None:
         extra["spread"] = spread
     empties = convert.add_landmark_empties(target, result.landmarks, col, extra=extra)

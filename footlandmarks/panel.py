@@ -106,9 +106,11 @@ class FOOTLM_PT_landmarks(_FootPanel, bpy.types.Panel):
             op.empty = e.name
             d = e.get("distance_to_scan")
             if d is not None:
-                # unseen: the scan has no surface there, so the landmark is extrapolated
+                # unseen: the scan has no surface there, so the landmark is extrapolated;
+                # distorted: the fit stretched the template around it unevenly (wrong feature?)
                 row.label(text=convert.length_text(scene, d, 2),
-                          icon='NONE' if e.get("in_scan", 1) else 'HIDE_ON')
+                          icon='HIDE_ON' if not e.get("in_scan", 1)
+                          else 'ERROR' if e.get("distorted", 0) else 'NONE')
             sp = e.get("spread")
             if sp is not None:
                 row.label(text=convert.length_text(scene, sp, 2))

@@ -30,6 +30,7 @@ from .baselines import cpd_nonrigid
 from .blas_threads import one_blas_thread
 from .correspondences import TargetSurface
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
+from .distortion import landmark_distortion
 from .errors import FootLandmarksError, InputError, SeveralPartsError
 from .geometry import MIRROR, Similarity, even_subsample, faces_within, normalizing_similarity, subsample
 from .graph_stage import graph_stage
@@ -90,10 +91,22 @@ class Result:
     bending: float = float("nan")            # how far the graph bent the template to fit
                                              # (registration.FitTrace.bending: whole feet
                                              # 0.03-0.09; nan for the baselines)
+    landmark_distortion: dict = field(default_factory=dict)  # name -> how unevenly the fit
+                                             # stretched the template around it (the ratio of
+                                             # its principal stretches, core.distortion: 1 a
+                                             # similarity; whole feet <= ~1.75; above
+                                             # Options.max_distortion it is warned about)
 
     @property
     def landmarks(self) -> dict:
         return {n: self.landmark_array[i].copy() for i, n in enumerate(self.names)}
+
+    @property
+    def landmark_distorted(self) -> dict:
+        """name -> True where the fit stretched the template around it more unevenly than
+        Options.max_distortion (the landmark may sit on the wrong feature; warned about)."""
+        limit = self.options.max_distortion
+        return {n: bool(limit is not None and v > limit) for n, v in self.landmark_distortion.items()}
 
     @property
     def scale(self) -> float:
@@ -397,6 +410,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     diag["stretch"] = stretch(Vw, Yd)
     diag["bending"] = bending
     diag["pose_score"] = pose_score if method == "graph" else float("nan")
+    # on the unmirrored template: a triangle's stretches do not change with a mirror
+    diag["distortion"] = landmark_distortion(Vn, F, Yd, Ln)
     warnings = fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
     if floor_share:
@@ -430,7 +445,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         seconds=time.perf_counter() - t_start, stage_seconds=timings, method=method, options=opts,
         warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit),
         scan_kept=None if len(idx_all) == n_in else mask_of(n_in, idx_all), stretch=diag["stretch"],
-        bending=float(bending))
+        bending=float(bending),
+        landmark_distortion={n: float(v) for n, v in zip(names, diag["distortion"])})
 
 
 # ----------------------------------------------------------------------------- stages

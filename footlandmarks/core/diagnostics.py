@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 
 from .ankle_cut import MISPOSED
 from .correspondences import TargetSurface
+from .distortion import best_affine
 from .geometry import closest_points_on_mesh
 from .partial import ONE_SIDED_SCALE
 
@@ -98,6 +99,13 @@ def fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, 
     missing = [n for n, ok in zip(names, diag["in_scan"]) if not ok]
     if missing:
         out.append(f"{len(missing)} landmark(s) lie outside the scanned region: {', '.join(missing)}")
+    if opts.max_distortion is not None:
+        uneven = [f"{n} ({r:.1f}x)" for n, r in zip(names, diag["distortion"]) if r > opts.max_distortion]
+        if uneven:
+            out.append(f"the fit stretched the template very unevenly around {', '.join(uneven)} "
+                       "(one way against across; fits of whole feet stay under 1.8x): "
+                       f"{'it' if len(uneven) == 1 else 'each'} may have slid onto a neighbouring "
+                       "feature (a toe spread far from the next?). Check it")
     return out
 
 
@@ -109,8 +117,7 @@ def scale_limits(opts, one_sided) -> tuple:
 def stretch(Y0, Y1):
     """Singular values of the affine map that best takes Y0 to Y1 (least squares): how much
     the whole fit stretched the template along its main axes, rigid motion aside."""
-    A = np.linalg.lstsq(Y0 - Y0.mean(axis=0), Y1 - Y1.mean(axis=0), rcond=None)[0]
-    return np.linalg.svd(A, compute_uv=False)
+    return np.linalg.svd(best_affine(Y0, Y1), compute_uv=False)
 
 
 def unit_warnings(V, X) -> list[str]:

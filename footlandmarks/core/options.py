@@ -95,6 +95,10 @@ class Options:
                                       # 0.23-0.27; None = never). Measured for these smoothness
                                       # settings: one stiffness stage bends whole feet up to 0.23,
                                       # graph_neighbors=10 up to 0.12, the paper 0.4-1.3
+    max_distortion: float | None = 2.0  # warn about a landmark whose surround the fit stretched
+                                      # more unevenly than this (Result.landmark_distortion,
+                                      # core.distortion; feet <= ~1.75, a spread big toe's tip slid
+                                      # onto toe 2 2.3; None = never)
     pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
                                       # best rigid poses, and the least bent fit kept (ours)
     rim_band: float | None = 0.3      # one-sided scans, with pick_by_bending: after the stiff
@@ -117,7 +121,8 @@ class Options:
                        affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        skip_open_edge=False, cloud_border=False, gap_radius=None,
-                       pick_by_bending=False, rim_band=None, max_bending=None, coarse_stages=0, tol=2e-4,
+                       pick_by_bending=False, rim_band=None, max_bending=None, max_distortion=None,
+                       coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
 
@@ -200,6 +205,8 @@ class Options:
             problems.append("gap_radius must be within [0, 0.1] template lengths (or None: no gaps)")
         if self.max_bending is not None and not self.max_bending > 0:
             problems.append("max_bending must be positive (or None: never warn)")
+        if self.max_distortion is not None and not self.max_distortion >= 1.0:
+            problems.append("max_distortion must be at least 1 (or None: never warn)")
         if self.scale_bounds is not None and not (
                 len(self.scale_bounds) == 2 and 0 < self.scale_bounds[0] < self.scale_bounds[1]):
             problems.append("scale_bounds must be None or (low, high) with 0 < low < high")

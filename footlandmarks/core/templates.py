@@ -83,6 +83,8 @@ class MultiResult:
         return replace(best, names=names, landmark_array=P,
                        landmark_distance={n: float(d) for n, d in zip(names, dist)},
                        landmark_in_scan={n: bool(d <= near) for n, d in zip(names, dist)},
+                       landmark_distortion={n: best.landmark_distortion.get(n, float("nan"))
+                                            for n in names},
                        measurements=foot_measurements(lm, MX, MF) if best.measurements else {})
 
 

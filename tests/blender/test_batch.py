@@ -53,12 +53,14 @@ def test_batch_three_scans_one_broken(tmp_path, standard_dir):
         truth = json.loads(open(os.path.join(standard_dir, "cases", cid + ".json")).read())["landmarks"]
         err = np.mean([np.linalg.norm(np.subtract(lm[n], truth[n])) for n in truth]) * 1000
         assert err < 10.0
-        assert (out / f"{cid}.landmarks.csv").read_text().startswith("name,x,y,z,distance_to_scan,in_scan")
+        assert (out / f"{cid}.landmarks.csv").read_text().startswith(
+            "name,x,y,z,distance_to_scan,in_scan,distortion,distorted")
     rows = list(csv.DictReader(open(out / "summary.csv")))
     assert [r["scan"] for r in rows] == ["broken", "case_010", "case_011"]
     assert rows[0]["status"] == "error" and rows[0]["error"]
     assert rows[1]["status"] == "ok" and float(rows[1]["seconds"]) > 0 and rows[1]["heel_x"]
     assert 0.2 < float(rows[1]["measure_foot_length"]) < 0.32 and rows[1]["side"] == "same"
+    assert float(rows[1]["heel_distortion"]) >= 1.0 and rows[1]["heel_distorted"] == "0"
     assert (out / "results.blend").is_file()
 
 

@@ -45,6 +45,9 @@ def test_predict_on_real_data(scene_with_find):
     assert col.name.startswith("Landmarks scan_007") and all(e.name in col.objects for e in scan.children)
     for e in scan.children:
         assert e.get("distance_to_scan") is not None and e.get("distance_to_scan") >= 0
+        # how unevenly the fit stretched the template there (1 a similarity); a well-fitted foot
+        # has none the panel marks
+        assert 1.0 <= e.get("distortion") < 2.0 and e.get("distorted") == 0
     assert 0.2 < fits[0]["measure_foot_length"] < 0.32        # metres: an adult foot
     # user's objects bit-identical; the template keeps exactly its own landmarks
     assert (mesh_bytes(tmpl), mesh_bytes(scan)) == before
@@ -310,6 +313,16 @@ def test_panels_draw_without_errors(scene_with_find):
     with pytest.raises(RuntimeError, match="no landmark Empty 'gone'"):
         bpy.ops.footlandmarks.select_landmark(empty="gone")
     assert any("foot length" == c[2].get("text") for c in drawn["FOOTLM_PT_measurements"])
+    # a landmark the fit distorted the template around is marked in the list; one not seen
+    # keeps its own mark
+    heel = empty
+    toe["distorted"], heel["distorted"], heel["in_scan"] = 1, 1, 0
+
+    def icons():
+        panel = type("P", (), {"layout": _Recorder()})()
+        bpy.types.FOOTLM_PT_landmarks.draw(panel, bpy.context)
+        return [c[2].get("icon") for c in panel.layout.calls if c[0] == "label"]
+    assert icons().count('ERROR') == 1 and icons().count('HIDE_ON') == 1
 
 
 def test_panel_pickers_offer_meshes_only(scene_with_find, addon):
