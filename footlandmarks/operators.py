@@ -246,6 +246,7 @@ def _write_result(target, t, X, FX, result, collection_name, spread, quality) ->
                 "bending"):
         fit["footlandmarks_" + key] = float(summary[key])
     fit["footlandmarks_side"] = summary["side"]
+    fit["footlandmarks_refit"] = summary["refit"]        # "", "kept" or "dropped" (Result.refit)
     for name, m in result.measurements.items():
         if m.value is not None:
             fit[MEASURE_PREFIX + name] = float(m.value)

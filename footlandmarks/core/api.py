@@ -51,6 +51,8 @@ from .winding import outward_inputs
 METHODS = ("graph", "icp", "cpd")
 CUT_ROUNDS = 3                        # rigid stages run again below a scan's ankle cut, at most
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
+REFIT_STIFF = 2                       # a distortion refit's stiff stages: this many times the
+                                      # iterations (case_018: the big toe 31 -> 7 mm)
 
 
 @dataclass
@@ -94,8 +96,12 @@ class Result:
     landmark_distortion: dict = field(default_factory=dict)  # name -> how unevenly the fit
                                              # stretched the template around it (the ratio of
                                              # its principal stretches, core.distortion: 1 a
-                                             # similarity; whole feet <= ~1.75; above
+                                             # similarity; whole feet <= ~1.9; above
                                              # Options.max_distortion it is warned about)
+    refit: str = ""                          # a fit that distorted a landmark's surround was
+                                             # done again (Options.refit_distorted): "kept" (the
+                                             # second, of lower energy, is this result) or
+                                             # "dropped"; "" when none was needed
 
     @property
     def landmarks(self) -> dict:
@@ -123,7 +129,7 @@ class Result:
                 "side_margin": self.side_margin, "iterations": self.iterations,
                 "energy": self.energy, "fit_residual": self.fit_residual, "coverage": self.coverage,
                 "scale": self.scale, "seconds": self.seconds, "feet_in_scan": self.feet_in_scan,
-                "bending": self.bending, "warnings": list(self.warnings)}
+                "bending": self.bending, "refit": self.refit, "warnings": list(self.warnings)}
 
 
 def predict_landmarks(template_vertices, template_landmarks, target_points, *,
@@ -361,6 +367,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     start = _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
                       sigma2, pose_score, None, "")
     seen = []                              # a cut scan's poses a poor fit chooses among
+    refit = ""                             # the distortion refit: "" not run, "kept", "dropped"
     if (method == "graph" and opts.match_cut and not one_sided and scan_total is None
             and set(FRAME_NEEDS) <= set(names)):
         # not in the restart after a leg's crop: the scan's top is then where the crop cut it
@@ -386,8 +393,12 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                                                              scan_normals, opts, rng_surface, rng_fit,
                                                              report, timings)
             start = replace(start, T=T, mirrored=mirrored, margin=margin)
+        refit_rngs = [copy.deepcopy(r) for r in rngs]      # the same streams for a refit
         fit = _deformation(start, Vn, Ln, F, up_template, opts, method, one_sided, graph_fit, rngs, report,
                            timings)
+        if method == "graph" and not one_sided and opts.refit_distorted and opts.max_distortion is not None:
+            fit, refit = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts, refit_rngs, report,
+                                             timings)
     # what the rest reads of the pose kept: the scan as then fitted, the pose, its cut
     X, FX, X_all, FX_all, idx_all = start.X, start.FX, start.X_all, start.FX_all, start.idx_all
     T, mirrored, margin, pose_score = start.T, start.mirrored, start.margin, start.pose_score
@@ -446,7 +457,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit),
         scan_kept=None if len(idx_all) == n_in else mask_of(n_in, idx_all), stretch=diag["stretch"],
         bending=float(bending),
-        landmark_distortion={n: float(v) for n, v in zip(names, diag["distortion"])})
+        landmark_distortion={n: float(v) for n, v in zip(names, diag["distortion"])}, refit=refit)
 
 
 # ----------------------------------------------------------------------------- stages
@@ -582,6 +593,24 @@ class _Deformation:
     iterations: int
     bending: float
     A4: np.ndarray | None
+
+
+def _refit_if_distorted(fit: _Deformation, start: _ScanPose, Vn, Ln, F, up, opts: Options, rngs,
+                        report, timings) -> tuple:
+    """A landmark whose surround the fit stretched very unevenly (core.distortion) mostly marks
+    a large motion the stiff stages did not finish: a big toe spread from the second, which the
+    template's side was drawn over while its tip slid onto toe 2 (case_018). Then the graph is
+    fitted once more from the rigid pose, without the affine stage (it had widened the forefoot
+    instead) and with REFIT_STIFF times the stiff iterations, and the fit of lower energy is
+    kept. Returns (fit, "" | "kept" | "dropped"). rngs: the streams the first fit started with."""
+    if not np.any(landmark_distortion(Vn, F, fit.Yd, Ln) > opts.max_distortion):
+        return fit, ""
+    t = time.perf_counter()
+    again = replace(opts, affine=False, coarse_iterations=REFIT_STIFF * opts.coarse_iterations)
+    other = _deformation(start, Vn, Ln, F, up, again, "graph", False, None, rngs,
+                         lambda f, st: report(0.95, f"refit: {st}"), {})
+    timings["refit"] = time.perf_counter() - t
+    return (other, "kept") if other.energy < fit.energy else (fit, "dropped")
 
 
 def template_up(opts: Options, names, Ln, Vn):

@@ -5,9 +5,11 @@ big toe is spread far from the second (footbench's case_018), the template's big
 slides onto the second toe while the side of its big toe is drawn out over the scan's, 31 mm
 from the truth and flagged by nothing else. The template's surface there is stretched much
 more one way than across: each triangle's two principal stretches (the singular values of its
-map from the template to the fit) differ by a factor above 2, where fits of whole feet stay
-under 1.75. The fit's overall affine map (a longer, narrower foot) is taken out first, so
-only the local part counts.
+map from the template to the fit) differ there by 2.3 on average, where fits of whole feet stay
+under 1.9. The fit's overall affine map (a longer, narrower foot) is taken out first, so only
+the local part counts. Options.max_distortion (2.0) is where a landmark is warned about and its
+fit done again (api._refit_if_distorted); the measurements behind both are in
+docs/method-notes.md, "A landmark on the wrong feature".
 """
 from __future__ import annotations
 
@@ -15,10 +17,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 RADIUS = 0.057       # of the template's length: 15 mm of a 26 cm foot, a toe's end
-LIMIT = 2.0          # a landmark whose surround stretched more unevenly than this is suspect:
-                     # 80 fits at 5k (standard and hard suites): at most 1.74 but at
-                     # case_018's big toe (2.34, 31 mm off) and its toe 2 (2.19, 6 mm off),
-                     # and the hard suite's 388-point sole case_008 (its toes 1.9-2.2, 32-70 mm)
 
 
 def best_affine(Y0: np.ndarray, Y1: np.ndarray) -> np.ndarray:

@@ -97,8 +97,12 @@ class Options:
                                       # graph_neighbors=10 up to 0.12, the paper 0.4-1.3
     max_distortion: float | None = 2.0  # warn about a landmark whose surround the fit stretched
                                       # more unevenly than this (Result.landmark_distortion,
-                                      # core.distortion; feet <= ~1.75, a spread big toe's tip slid
-                                      # onto toe 2 2.3; None = never)
+                                      # core.distortion; whole feet <= ~1.9 over 3 seeds and 4
+                                      # template sizes, a spread big toe's tip slid onto toe 2
+                                      # 2.2-2.6; every landmark above 2 was 6+ mm off; None = never)
+    refit_distorted: bool = True      # ... and then fit the graph once more from the rigid pose
+                                      # (no affine stage, twice the stiff iterations), keeping the
+                                      # fit of lower energy (whole feet: only where warned)
     pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
                                       # best rigid poses, and the least bent fit kept (ours)
     rim_band: float | None = 0.3      # one-sided scans, with pick_by_bending: after the stiff
@@ -122,6 +126,7 @@ class Options:
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        skip_open_edge=False, cloud_border=False, gap_radius=None,
                        pick_by_bending=False, rim_band=None, max_bending=None, max_distortion=None,
+                       refit_distorted=False,
                        coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)

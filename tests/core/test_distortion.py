@@ -3,11 +3,14 @@ warning a user gets when a landmark may have slid onto the wrong feature."""
 import numpy as np
 import pytest
 
-from footlandmarks.core import predict_landmarks
-from footlandmarks.core.distortion import LIMIT, landmark_distortion, triangle_stretches
+from footlandmarks.core import Options, predict_landmarks
+from footlandmarks.core.distortion import landmark_distortion, triangle_stretches
 from footlandmarks.core.geometry import Similarity, rotation_about
 from footlandmarks.core.landmarks import landmark_error
+from footlandmarks.scan_defects import cut_hole
 from tests.conftest import load_case
+
+LIMIT = Options().max_distortion
 
 
 def grid_sheet(n=30, size=0.26):
@@ -63,10 +66,12 @@ def test_a_landmark_far_from_the_template_has_no_distortion():
 
 @pytest.fixture(scope="module")
 def spread_toe(template_5k, standard_dir):
-    """case_018: the big toe spread 3.6 cm from toe 2; the template's tip slides onto toe 2."""
+    """case_018: the big toe spread 3.6 cm from toe 2; the template's tip slides onto toe 2
+    (without the refit)."""
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, "case_018")
-    return predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces), truth
+    return predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces,
+                             refit_distorted=False), truth
 
 
 def test_a_big_toe_tip_on_the_wrong_toe_is_warned_about(spread_toe):
@@ -78,6 +83,32 @@ def test_a_big_toe_tip_on_the_wrong_toe_is_warned_about(spread_toe):
     assert any("unevenly" in w and "big_toe_tip" in w for w in r.warnings)
     # the heel and the arch, well fitted, are not
     assert not any(r.landmark_distorted[n] for n in ("heel", "lower_heel", "arch1", "arch3"))
+    assert r.refit == ""
+
+
+def test_the_refit_brings_the_big_toe_tip_to_its_toe(template_5k, standard_dir, spread_toe):
+    """By default a distorted fit is done again from the rigid pose, with longer stiff stages
+    and no affine stage; its energy is lower, so it is kept: 31 -> 7 mm, and no warning."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_018")
+    r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
+    assert r.refit == "kept" and r.energy < spread_toe[0].energy and "refit" in r.stage_seconds
+    assert per["big_toe_tip"] < 10.0 and err < 4.0                # 7.0 and 3.30 (6.03 before)
+    assert not any(r.landmark_distorted.values()) and not any("unevenly" in w for w in r.warnings)
+
+
+def test_a_refit_of_higher_energy_is_dropped(template_5k, standard_dir):
+    """case_018 with a 3 cm hole at toe 2: the refit ends at a higher energy, so the first fit
+    is the answer, landmarks and warning as without the refit."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_018")
+    X, FX = cut_hole(m.vertices, m.faces, np.asarray(truth["landmarks"]["toe2_tip"]), 0.03)
+    r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX)
+    plain = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, refit_distorted=False)
+    assert r.refit == "dropped" and plain.refit == ""
+    assert np.array_equal(r.landmark_array, plain.landmark_array) and r.energy == plain.energy
+    assert any("unevenly" in w for w in r.warnings)
 
 
 def test_the_warning_can_be_turned_off(template_5k, standard_dir, spread_toe):
@@ -85,6 +116,7 @@ def test_the_warning_can_be_turned_off(template_5k, standard_dir, spread_toe):
     m, _ = load_case(standard_dir, "case_018")
     r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, max_distortion=None)
     assert not any("unevenly" in w for w in r.warnings) and not any(r.landmark_distorted.values())
+    assert r.refit == ""                      # nothing warned about: nothing refitted
     assert r.landmark_distortion == pytest.approx(spread_toe[0].landmark_distortion)
 
 
@@ -95,3 +127,4 @@ def test_well_fitted_feet_are_not_warned_about(template_5k, standard_dir):
         r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
         assert not any(r.landmark_distorted.values()), (cid, r.landmark_distortion)
         assert all(1.0 <= v < LIMIT for v in r.landmark_distortion.values())
+        assert r.refit == ""
