@@ -605,6 +605,10 @@ def _refit_if_distorted(fit: _Deformation, start: _ScanPose, Vn, Ln, F, up, opts
     kept. Returns (fit, "" | "kept" | "dropped"). rngs: the streams the first fit started with."""
     if not np.any(landmark_distortion(Vn, F, fit.Yd, Ln) > opts.max_distortion):
         return fit, ""
+    if stretched(stretch(fit.Vw, fit.Yd), SPLIT_STRETCH):
+        # one template over two touching feet (the split is tried next), or not a foot: a refit
+        # would not change that (two touching feet: 3 s more, dropped)
+        return fit, ""
     t = time.perf_counter()
     again = replace(opts, affine=False, coarse_iterations=REFIT_STIFF * opts.coarse_iterations)
     other = _deformation(start, Vn, Ln, F, up, again, "graph", False, None, rngs,

@@ -102,8 +102,9 @@ def fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, 
     if opts.max_distortion is not None:
         uneven = [f"{n} ({r:.1f}x)" for n, r in zip(names, diag["distortion"]) if r > opts.max_distortion]
         if uneven:
-            out.append(f"the fit stretched the template very unevenly around {', '.join(uneven)} "
-                       "(one way against across; fits of whole feet stay under 1.8x): "
+            out.append(f"the fit distorted the template's surface around {', '.join(uneven)} (drawn "
+                       "out that many times more one way than across; fits of whole feet stay under "
+                       "1.9x): "
                        f"{'it' if len(uneven) == 1 else 'each'} may have slid onto a neighbouring "
                        "feature (a toe spread far from the next?). Check it")
     return out

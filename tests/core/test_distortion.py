@@ -80,7 +80,7 @@ def test_a_big_toe_tip_on_the_wrong_toe_is_warned_about(spread_toe):
     assert per["big_toe_tip"] > 15.0          # (31 mm: if it ever comes right, this test must change)
     assert r.landmark_in_scan["big_toe_tip"]  # it lies on the scan: nothing else flags it
     assert r.landmark_distorted["big_toe_tip"] and r.landmark_distortion["big_toe_tip"] > LIMIT
-    assert any("unevenly" in w and "big_toe_tip" in w for w in r.warnings)
+    assert any("distorted the template" in w and "big_toe_tip" in w for w in r.warnings)
     # the heel and the arch, well fitted, are not
     assert not any(r.landmark_distorted[n] for n in ("heel", "lower_heel", "arch1", "arch3"))
     assert r.refit == ""
@@ -95,7 +95,7 @@ def test_the_refit_brings_the_big_toe_tip_to_its_toe(template_5k, standard_dir, 
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
     assert r.refit == "kept" and r.energy < spread_toe[0].energy and "refit" in r.stage_seconds
     assert per["big_toe_tip"] < 10.0 and err < 4.0                # 7.0 and 3.30 (6.03 before)
-    assert not any(r.landmark_distorted.values()) and not any("unevenly" in w for w in r.warnings)
+    assert not any(r.landmark_distorted.values()) and not any("distorted the template" in w for w in r.warnings)
 
 
 def test_a_refit_of_higher_energy_is_dropped(template_5k, standard_dir):
@@ -108,14 +108,14 @@ def test_a_refit_of_higher_energy_is_dropped(template_5k, standard_dir):
     plain = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, refit_distorted=False)
     assert r.refit == "dropped" and plain.refit == ""
     assert np.array_equal(r.landmark_array, plain.landmark_array) and r.energy == plain.energy
-    assert any("unevenly" in w for w in r.warnings)
+    assert any("distorted the template" in w for w in r.warnings)
 
 
 def test_the_warning_can_be_turned_off(template_5k, standard_dir, spread_toe):
     V, F, lm = template_5k
     m, _ = load_case(standard_dir, "case_018")
     r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces, max_distortion=None)
-    assert not any("unevenly" in w for w in r.warnings) and not any(r.landmark_distorted.values())
+    assert not any("distorted the template" in w for w in r.warnings) and not any(r.landmark_distorted.values())
     assert r.refit == ""                      # nothing warned about: nothing refitted
     assert r.landmark_distortion == pytest.approx(spread_toe[0].landmark_distortion)
 

@@ -98,7 +98,9 @@ def test_a_webbed_scans_toes_are_fitted_without_the_templates_gaps(webbed_case, 
     mesh, W, g, to_mm = webbed_case
     err = {}
     for gap_radius in (None, 0.023):
-        r = predict_landmarks(V, lm, W, template_faces=F, gap_radius=gap_radius)
+        # the first fit alone: without gap_radius its toes are distorted, and the distortion
+        # refit (core/distortion.py) then takes them back as well (2.17 mm)
+        r = predict_landmarks(V, lm, W, template_faces=F, gap_radius=gap_radius, refit_distorted=False)
         err[gap_radius] = landmark_error(r.landmarks, g, to_mm)[0]
     whole = landmark_error(predict_landmarks(V, lm, mesh.vertices, template_faces=F,
                                              target_faces=mesh.faces).landmarks, g, to_mm)[0]
