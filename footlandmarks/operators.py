@@ -782,11 +782,13 @@ class FOOTLM_OT_export_landmarks(bpy.types.Operator, ExportHelper):
         fmt = self.file_format
         if fmt == 'AUTO':
             fmt = 'CSV' if path.lower().endswith(".csv") else 'JSON'
-        dist = {convert.landmark_name(e): e.get("distance_to_scan") for e in empties}
+        # a prediction's per-landmark diagnostics, as the batch's files have them
+        columns = {key: {convert.landmark_name(e): e.get(key) for e in empties}
+                   for key in ("distance_to_scan", "in_scan", "distortion", "distorted")}
+        columns = {k: v for k, v in columns.items() if any(x is not None for x in v.values())}
         try:
             if fmt == 'CSV':
-                write_landmarks_csv(path, lm, {"distance_to_scan": dist} if any(
-                    v is not None for v in dist.values()) else None)
+                write_landmarks_csv(path, lm, columns or None)
             else:
                 write_landmarks_json(path, lm, object=ob.name)
         except OSError as e:

@@ -1,4 +1,5 @@
 """The operators headless: predict on real data, bad contexts, landmark import/export."""
+import csv
 import json
 
 import numpy as np
@@ -487,6 +488,13 @@ def test_export_takes_what_the_panel_shows(scene_with_find, tmp_path):
         got = read_landmarks(str(out))
         assert sorted(got) == sorted(truth["landmarks"])
         assert max(np.linalg.norm(got[n] - first[n]) for n in got) < 1e-6
+    # as CSV, with the prediction's diagnostics per landmark (as a batch run writes them)
+    csv_out = tmp_path / "lm.csv"
+    assert bpy.ops.footlandmarks.export_landmarks(filepath=str(csv_out)) == {'FINISHED'}
+    rows = {r["name"]: r for r in csv.DictReader(open(csv_out))}
+    assert list(next(iter(rows.values()))) == ["name", "x", "y", "z", "distance_to_scan", "in_scan",
+                                               "distortion", "distorted"]
+    assert float(rows["heel"]["distortion"]) >= 1.0 and rows["heel"]["in_scan"] in ("0", "1")
     bpy.ops.footlandmarks.predict(template=tmpl.name, target=scan.name, replace=False,
                                   customize=True, iterations=2)
     newer = bpy.data.collections["Landmarks scan_007.001"]
