@@ -368,6 +368,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                       sigma2, pose_score, None, "")
     seen = []                              # a cut scan's poses a poor fit chooses among
     refit = ""                             # the distortion refit: "" not run, "kept", "dropped"
+    distortion = None                      # the kept fit's landmark_distortion, where known
     if (method == "graph" and opts.match_cut and not one_sided and scan_total is None
             and set(FRAME_NEEDS) <= set(names)):
         # not in the restart after a leg's crop: the scan's top is then where the crop cut it
@@ -397,8 +398,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         fit = _deformation(start, Vn, Ln, F, up_template, opts, method, one_sided, graph_fit, rngs, report,
                            timings)
         if method == "graph" and not one_sided and opts.refit_distorted and opts.max_distortion is not None:
-            fit, refit = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts, refit_rngs, report,
-                                             timings)
+            fit, refit, distortion = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts,
+                                                         refit_rngs, report, timings)
     # what the rest reads of the pose kept: the scan as then fitted, the pose, its cut
     X, FX, X_all, FX_all, idx_all = start.X, start.FX, start.X_all, start.FX_all, start.idx_all
     T, mirrored, margin, pose_score = start.T, start.mirrored, start.margin, start.pose_score
@@ -422,7 +423,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     diag["bending"] = bending
     diag["pose_score"] = pose_score if method == "graph" else float("nan")
     # on the unmirrored template: a triangle's stretches do not change with a mirror
-    diag["distortion"] = landmark_distortion(Vn, F, Yd, Ln)
+    diag["distortion"] = landmark_distortion(Vn, F, Yd, Ln) if distortion is None else distortion
     warnings = fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
     if floor_share:
@@ -602,19 +603,21 @@ def _refit_if_distorted(fit: _Deformation, start: _ScanPose, Vn, Ln, F, up, opts
     template's side was drawn over while its tip slid onto toe 2 (case_018). Then the graph is
     fitted once more from the rigid pose, without the affine stage (it had widened the forefoot
     instead) and with REFIT_STIFF times the stiff iterations, and the fit of lower energy is
-    kept. Returns (fit, "" | "kept" | "dropped"). rngs: the streams the first fit started with."""
-    if not np.any(landmark_distortion(Vn, F, fit.Yd, Ln) > opts.max_distortion):
-        return fit, ""
+    kept. Returns (fit, "" | "kept" | "dropped", its landmark_distortion or None). rngs: the
+    streams the first fit started with."""
+    distortion = landmark_distortion(Vn, F, fit.Yd, Ln)
+    if not np.any(distortion > opts.max_distortion):
+        return fit, "", distortion
     if stretched(stretch(fit.Vw, fit.Yd), SPLIT_STRETCH):
         # one template over two touching feet (the split is tried next), or not a foot: a refit
         # would not change that (two touching feet: 3 s more, dropped)
-        return fit, ""
+        return fit, "", distortion
     t = time.perf_counter()
     again = replace(opts, affine=False, coarse_iterations=REFIT_STIFF * opts.coarse_iterations)
     other = _deformation(start, Vn, Ln, F, up, again, "graph", False, None, rngs,
                          lambda f, st: report(0.95, f"refit: {st}"), {})
     timings["refit"] = time.perf_counter() - t
-    return (other, "kept") if other.energy < fit.energy else (fit, "dropped")
+    return (other, "kept", None) if other.energy < fit.energy else (fit, "dropped", distortion)
 
 
 def template_up(opts: Options, names, Ln, Vn):
