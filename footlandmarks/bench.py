@@ -98,6 +98,7 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
                     # how unevenly the fit stretched the template around each landmark
                     # (Result.landmark_distortion; above Options.max_distortion it is warned about)
                     per_case[cid]["distortion"] = {n: round(v, 4) for n, v in r.landmark_distortion.items()}
+                    per_case[cid]["refit"] = r.refit          # "", "kept" or "dropped"
                 if note:
                     per_case[cid]["error"] = note
                 bar.step(f"{mname} {res} {cid} {err:.1f} mm")

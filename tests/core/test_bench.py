@@ -19,6 +19,9 @@ def test_bench_writes_the_table_and_the_json_keys(standard_dir, tmp_path, capsys
     assert set(cell["per_case"]) == {"case_000", "case_001"}
     assert {"error_mm", "seconds"} <= set(cell["per_case"]["case_000"])
     assert 0 < cell["mean_mm"] < 10 and cell["failures"] == 0
+    case = cell["per_case"]["case_000"]           # and what the fit says of itself, per landmark
+    assert set(case["distortion"]) == set(case["per_landmark_mm"]) and case["refit"] in ("", "kept", "dropped")
+    assert all(v >= 1.0 for v in case["distortion"].values())
 
 
 def test_bench_takes_the_templates_landmarks_from_a_file(standard_dir, tmp_path, capsys):
