@@ -103,8 +103,8 @@ def fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, 
         uneven = [f"{n} ({r:.1f}x)" for n, r in zip(names, diag["distortion"]) if r > opts.max_distortion]
         if uneven:
             out.append(f"the fit distorted the template's surface around {', '.join(uneven)} (drawn "
-                       "out that many times more one way than across; fits of whole feet stay under "
-                       "1.9x): "
+                       "out that many times more one way than across; fits of whole feet mostly stay "
+                       "under 1.9x): "
                        f"{'it' if len(uneven) == 1 else 'each'} may have slid onto a neighbouring "
                        "feature (a toe spread far from the next?). Check it")
     return out

@@ -6,7 +6,7 @@ slides onto the second toe while the side of its big toe is drawn out over the s
 from the truth and flagged by nothing else. The template's surface there is stretched much
 more one way than across: each triangle's two principal stretches (the singular values of its
 map from the template to the fit) differ there by 2.3 on average, where fits of whole feet stay
-under 1.9. The fit's overall affine map (a longer, narrower foot) is taken out first, so only
+under 1.9 (one false alarm in 360 fits measured). The fit's overall affine map (a longer, narrower foot) is taken out first, so only
 the local part counts. Options.max_distortion (2.0) is where a landmark is warned about and its
 fit done again (api._refit_if_distorted); the measurements behind both are in
 docs/method-notes.md, "A landmark on the wrong feature".

@@ -99,7 +99,8 @@ class Options:
                                       # more unevenly than this (Result.landmark_distortion,
                                       # core.distortion; whole feet <= ~1.9 over 3 seeds and 4
                                       # template sizes, a spread big toe's tip slid onto toe 2
-                                      # 2.2-2.6; every landmark above 2 was 6+ mm off; None = never)
+                                      # 2.2-2.6; of 360 fits, every landmark above 2 but one was
+                                      # 6+ mm off; None = never)
     refit_distorted: bool = True      # ... and then fit the graph once more from the rigid pose
                                       # (no affine stage, twice the stiff iterations), keeping the
                                       # fit of lower energy (whole feet: only where warned)
