@@ -5,11 +5,12 @@ big toe is spread far from the second (footbench's case_018), the template's big
 slides onto the second toe while the side of its big toe is drawn out over the scan's, 31 mm
 from the truth and flagged by nothing else. The template's surface there is stretched much
 more one way than across: each triangle's two principal stretches (the singular values of its
-map from the template to the fit) differ there by 2.3 on average, where fits of whole feet stay
-under 1.9 (one false alarm in 360 fits measured). The fit's overall affine map (a longer, narrower foot) is taken out first, so only
-the local part counts. Options.max_distortion (2.0) is where a landmark is warned about and its
-fit done again (api._refit_if_distorted); the measurements behind both are in
-docs/method-notes.md, "A landmark on the wrong feature".
+map from the template to the fit) differ there by 2.3 on average, where fits of whole feet
+stay under 1.9 (one false alarm in 360 fits measured). The fit's overall affine map (a
+longer, narrower foot) is taken out first, so only the local part counts.
+Options.max_distortion (2.0) is where a landmark is warned about and its fit done again
+(api._refit_if_distorted); the measurements behind both are in docs/method-notes.md, "A
+landmark on the wrong feature".
 """
 from __future__ import annotations
 
