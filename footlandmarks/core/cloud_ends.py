@@ -11,9 +11,11 @@ tip 15 mm off; docs/method-notes.md, "A cloud cut short at one end").
 
 Told apart at the rigid pose on both footbench suites' clouds and the standard suite's meshes
 given as bare vertices (docs/method-notes.md, "An end that is a wall"): an end reads as cut
-where half its points face across (whole ends 0.02-0.50, 2 cm off the toes 0.33-0.87) and ten
-or more of its wall's points have nothing ahead of them (whole ends 0-12, at most 4 where half
-face across; cut ends 15-150). No whole cloud of either suite reads as cut.
+where ten or more of its wall's points have nothing ahead of them (whole ends mostly under 10,
+cut ends 15-150) and half its points face across (whole ends 0.02-0.50, 2 cm off the toes
+0.33-0.87), in the band behind its extreme along the axis or along the plane those points fix
+(the template's axis leans off a section square to the foot; whole ends with ten such points
+read at most 0.46 either way). No whole cloud of either suite reads as cut.
 """
 from __future__ import annotations
 
@@ -82,8 +84,6 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
     ring = np.zeros(len(points), bool)
     ends = []
     for sign, (_, wall, top) in end_walls(points, normals, neighbours, spacing, axis, surface).items():
-        if wall < WALL_SHARE:
-            continue
         hs = sign * h
         cand = np.flatnonzero(surface & across & (hs > top - RING_DEPTH * spacing))
         n = normals[cand]
@@ -96,17 +96,13 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
             continue
         # the points ahead-free are some of the ring (a jagged ring's points have a neighbour a
         # little ahead) and a few inner points of a random cloud's sparser patches; the cut is a
-        # plane, which the ring's fix (fitted twice, the second time on those near the first),
-        # and the ring is the wall along it
-        m = sign * axis
-        for _ in range(2):
-            c = points[last].mean(axis=0)
-            if len(last) >= MIN_RING:
-                w = np.linalg.svd(points[last] - c, full_matrices=False)[2][2]
-                w = w if sign * (w @ axis) > 0 else -w
-                m = w if sign * (w @ axis) >= PLANE_TILT else sign * axis
-            last = last[(points[last] - c) @ m > -RING_BAND * spacing]
-        on = np.flatnonzero(surface & ((points - c) @ m > -RING_BAND * spacing))
+        # plane, which the ring's fix, and the ring is the wall along it. An end whose band
+        # across the axis is not half wall may still be one along that plane
+        c, m = _cut_plane(points, last, spacing, sign * axis)
+        g = (points - c) @ m
+        if wall < WALL_SHARE and _plane_wall_share(g, across, surface, spacing) < WALL_SHARE:
+            continue
+        on = np.flatnonzero(surface & (g > -RING_BAND * spacing))
         # the wall along the plane, and where the cut passes through a toe's round tip (facing
         # along the axis) the points with nothing beyond them (a whole tip just behind the
         # plane has its own apex ahead of the rest)
@@ -114,3 +110,33 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
         ring[on[(np.abs(normals[on] @ axis) < RING_COS) | (beyond < AHEAD_M * spacing)]] = True
         ends.append(sign)
     return (ring, ends) if ends and ring.any() else None
+
+
+def _cut_plane(points, last, spacing, end):
+    """(a point on, the unit normal towards the end of) the plane a cut's ring points fix: fitted
+    twice, the second time on those within RING_BAND spacings of the first; square to the axis
+    (end: the axis, signed towards the end) where fewer than MIN_RING or tilted past PLANE_TILT."""
+    m = end
+    for _ in range(2):
+        c = points[last].mean(axis=0)
+        if len(last) >= MIN_RING:
+            w = np.linalg.svd(points[last] - c, full_matrices=False)[2][2]
+            w = w if w @ end > 0 else -w
+            m = w if w @ end >= PLANE_TILT else end
+        last = last[(points[last] - c) @ m > -RING_BAND * spacing]
+    return c, m
+
+
+def _plane_wall_share(g, across, surface, spacing):
+    """The share of the surface points within BAND spacings behind the end's extreme along the
+    ring's plane (g: each point's height along the plane's normal) that face across the axis.
+    The template's axis at the rigid pose leans 12-22 degrees off a section square to the foot,
+    so the band along the axis can hold one corner of the ring and the round surface behind it
+    (3 cm off the toes of 20 random clouds: 0.17-0.45 in the 8 missed); along the plane it holds
+    the wall (docs/method-notes.md, "An end that is a wall")."""
+    gs = g[surface]
+    if len(gs) < MIN_BAND:
+        return 0.0
+    top = np.partition(gs, len(gs) - MIN_BAND)[len(gs) - MIN_BAND]
+    band = surface & (g > top - BAND * spacing)
+    return float(across[band].mean()) if band.sum() >= MIN_BAND else 0.0

@@ -76,3 +76,19 @@ def test_a_cloud_cut_short_at_one_end_keeps_the_template_s_length_there(template
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
     assert err < bound and per[landmark] < tip
     assert not r.landmark_in_scan[landmark]
+
+
+def test_a_random_cloud_cut_aslant_to_the_template_s_axis_is_found(template_5k, standard_dir):
+    """case_037's random-sampled cloud 3 cm off the toes: the template's principal axis at the
+    rigid pose leans 12-22 degrees off the section, so the end's band across that axis held
+    too little of the wall (0.45 facing across) and the cut was missed: the template's toes
+    pulled onto the last ring, 7.17 mm, the big toe's tip 31.7. Along the ring's own plane the
+    band is wall: found, 3.18 mm, the tip 4.8 and flagged."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_037")
+    assert m.faces is None
+    X, _ = cut_end(m.vertices, None, truth["landmarks"], lm, 0.03, "toes")
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0 if truth["units"] == "m" else 1.0)
+    assert not r.landmark_in_scan["big_toe_tip"]
+    assert err < 4.5 and per["big_toe_tip"] < 10.0
