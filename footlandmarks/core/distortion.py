@@ -17,6 +17,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .gmm import sqdist
+from .narrow_gaps import template_length
+
 RADIUS = 0.057       # of the template's length: 15 mm of a 26 cm foot, a toe's end
 
 
@@ -77,15 +80,12 @@ def landmark_distortion(V: np.ndarray, F: np.ndarray | None, D: np.ndarray, L: n
     D = np.asarray(D, float)
     L = np.asarray(L, float).reshape(-1, 3)
     F = neighbour_triangles(V) if F is None or len(F) == 0 else np.asarray(F)
-    Vc = V - V.mean(axis=0)
-    length = float(np.ptp(Vc @ np.linalg.svd(Vc, full_matrices=False)[2][0]))
     # only the triangles near a landmark: a few per cent of a template's
     C = (V[F[:, 0]] + V[F[:, 1]] + V[F[:, 2]]) / 3.0
-    d2 = (C * C).sum(axis=1)[None, :] - 2.0 * (L @ C.T) + (L * L).sum(axis=1)[:, None]
-    near = d2 <= (radius * length) ** 2
+    near = sqdist(L, C) <= (radius * template_length(V)) ** 2
     used = np.flatnonzero(near.any(axis=0))
     Fu = F[used]
-    affine = Vc @ best_affine(V, D)              # the template moved by the fit's overall map
+    affine = (V - V.mean(axis=0)) @ best_affine(V, D)   # the template moved by the fit's overall map
     lo, hi, seen = triangle_stretches(affine, Fu, D)
     area = triangle_stretches(V, Fu, V)[2] * (seen > 0)
     out = np.full(len(L), np.nan)
