@@ -12,10 +12,11 @@ tip 15 mm off; docs/method-notes.md, "A cloud cut short at one end").
 Told apart at the rigid pose on both footbench suites' clouds and the standard suite's meshes
 given as bare vertices (docs/method-notes.md, "An end that is a wall"): an end reads as cut
 where ten or more of its wall's points have nothing ahead of them (whole ends mostly under 10,
-up to 37 on a dense cloud with outliers; cut ends mostly 15-150) and half its points face across (whole ends 0.02-0.50, 2 cm off the toes
-0.33-0.87), in the band behind its extreme along the axis or along the plane those points fix
-(the template's axis leans off a section square to the foot; whole ends with ten such points
-read at most 0.46 either way). No whole cloud of either suite reads as cut.
+up to 37 on a dense cloud with outliers; cut ends mostly 15-150) and half its points face across
+(whole ends 0.02-0.50, 2 cm off the toes 0.33-0.87), in the band behind its extreme along the
+axis or along the plane those points fix (the template's axis leans off a section square to the
+foot; whole ends with ten such points read at most 0.46 either way). No whole cloud of either
+suite reads as cut.
 """
 from __future__ import annotations
 
