@@ -1,5 +1,5 @@
 """Scanner defects added to footbench cases: more leg, less ankle, a floor, a second foot, a hole or
-many, an end cut off, noise.
+many, an end cut off, noise, a density that varies over the foot.
 
 footbench's targets are clean whole feet cut like the template. Real scans
 reach higher up the leg or are cut lower at the ankle (often closed there with a flat
@@ -146,6 +146,49 @@ def add_noise(points, sigma, seed=0):
     """The points with isotropic Gaussian noise of `sigma` (per axis) added: a noisier scanner
     (footbench's cases already carry 0.3 mm)."""
     return points + np.random.default_rng(seed).normal(0.0, sigma, np.shape(points))
+
+
+DENSITIES = ("even", "heel", "top", "side", "step", "patches")
+
+
+def resampled_unevenly(points, faces, truth_landmarks, template_landmarks, kind="patches", n=8000,
+                       seed=0, ratio=None):
+    """Bare points: n points on the case's mesh, as a scanner whose density varies over the
+    foot leaves them (passes overlapping, a phone held closer to one part). kind: "even" (area
+    sampling), "heel" (the heel `ratio` (5) times denser than the toes, linear along the
+    foot), "top" (the top 5x the sole), "side" (one side 5x the other, linear across),
+    "step" (one side `ratio` (20) times the other, a step at the middle), "patches" (six
+    patches at random places, up to 16x the rest, falling off with a 2.5 cm standard
+    deviation). Needs faces."""
+    if kind not in DENSITIES:
+        raise ValueError(f"kind must be one of {', '.join(DENSITIES)}, not {kind!r}")
+    rng = np.random.default_rng(seed)
+    Xt, T = upright(points, truth_landmarks, template_landmarks)
+    F = np.asarray(faces)
+    c = Xt[F].mean(axis=1)
+    lo, hi = Xt.min(axis=0), Xt.max(axis=0)
+    u = (c - lo) / (hi - lo)                          # 0..1 along length, width, height
+    if kind == "even":
+        dens = np.ones(len(F))
+    elif kind == "heel":
+        dens = (ratio or 5.0) - ((ratio or 5.0) - 1.0) * u[:, 0]
+    elif kind == "top":
+        dens = 1.0 + 4.0 * u[:, 2]
+    elif kind == "side":
+        dens = 1.0 + 4.0 * u[:, 1]
+    elif kind == "step":
+        dens = np.where(u[:, 1] > 0.5, ratio or 20.0, 1.0)
+    else:
+        centres = Xt[rng.choice(len(Xt), 6, replace=False)]
+        d2 = ((c[:, None, :] - centres[None]) ** 2).sum(axis=2).min(axis=1)
+        dens = 1.0 + 15.0 * np.exp(-d2 / (2 * 0.025 ** 2))
+    area = 0.5 * np.linalg.norm(np.cross(Xt[F[:, 1]] - Xt[F[:, 0]], Xt[F[:, 2]] - Xt[F[:, 0]]), axis=1)
+    w = area * dens
+    f = rng.choice(len(F), n, p=w / w.sum())
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)    # uniform in each triangle
+    A, B, C = (Xt[F[f, i]] for i in range(3))
+    P = (1 - r1)[:, None] * A + (r1 * (1 - r2))[:, None] * B + (r1 * r2)[:, None] * C
+    return T.apply(P + rng.normal(0.0, 3e-4, P.shape))
 
 
 def wind_faces(faces, share=1.0, seed=0):

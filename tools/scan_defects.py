@@ -29,6 +29,8 @@ next to the clean cases, with the median seconds per case:
         --radii 0.004,0.006,0.008
     .venv/bin/python tools/scan_defects.py end ../shared/footbench/standard --cases 10 \\
         --lengths 0.01,0.02 [--clouds]
+    .venv/bin/python tools/scan_defects.py density ../shared/footbench/standard --cases 10 \\
+        --kinds heel,top,side,step,patches
 
 Sizes in metres. `touching` stands the next case, mirrored into a right foot, beside each
 case (a gap of 0 touches, a negative one presses them together) and scores the case's own
@@ -41,7 +43,8 @@ mesh cases with a skin (a morphological closing of each `--radii`) and registers
 points, next to the same vertices without the skin ("clean, points"); `end` cuts `--lengths`
 off the toes and off the heel, square to the foot's long axis (a scanner's field of view),
 on mesh cases, as meshes and as bare points (`--clouds`: on the suite's random-sampled point
-clouds instead). A hole is cut around a true landmark (`end`:
+clouds instead); `density` draws `--sample` bare points on each mesh case with a density that
+varies over the foot (`--kinds`, scan_defects.resampled_unevenly), next to an even draw. A hole is cut around a true landmark (`end`:
 the big toe's tip, the heel); the table then also says how often that landmark was flagged
 as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes the first N
 *mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
@@ -135,6 +138,12 @@ def settings(a, other):
                     m.vertices, m.faces, g, lm, n, e), name))
             out.append((label + ", points", lambda m, g, lm, e=end, n=length: (scan_defects.cut_end(
                 m.vertices, m.faces, g, lm, n, e)[0], None), name))
+    elif a.defect == "density":
+        out[0] = ("evenly sampled, points", lambda m, g, lm: (scan_defects.resampled_unevenly(
+            m.vertices, m.faces, g, lm, "even", a.sample), None), None)
+        for kind in a.kinds.split(","):
+            out.append((f"{kind}, points", lambda m, g, lm, kind=kind: (scan_defects.resampled_unevenly(
+                m.vertices, m.faces, g, lm, kind, a.sample), None), None))
     elif a.defect == "holes":
         for n in _floats(a.count):
             for d in range(a.draws):
@@ -156,7 +165,8 @@ def _floats(text):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("defect", choices=["leg", "cut", "floor", "hole", "noise", "touching",
-                                           "winding", "sole", "holes", "cut-sole", "webbed", "end"])
+                                           "winding", "sole", "holes", "cut-sole", "webbed", "end",
+                                           "density"])
     ap.add_argument("suite")
     ap.add_argument("--cases", type=int, default=10)
     ap.add_argument("--heights", help="leg: lengths above the ankle (default 0.15,0.25,0.4); "
@@ -180,6 +190,9 @@ def main(argv=None):
                     help="the first N *mesh* cases, given without their faces (bare vertices)")
     ap.add_argument("--clouds", action="store_true",
                     help="end: the first N *point-cloud* cases instead (bare points only)")
+    ap.add_argument("--kinds", default="heel,top,side,step,patches",
+                    help="density: how the density varies (scan_defects.DENSITIES)")
+    ap.add_argument("--sample", type=int, default=8000, help="density: points drawn on each mesh")
     ap.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     a = ap.parse_args(argv)
     a.radius = a.radius or (0.006 if a.defect == "holes" else 0.03)
@@ -196,7 +209,7 @@ def main(argv=None):
     if a.defect == "end" and a.clouds:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is None),
                                       a.cases))
-    elif a.defect in ("winding", "sole", "holes", "cut-sole", "webbed", "end") or a.as_points:
+    elif a.defect in ("winding", "sole", "holes", "cut-sole", "webbed", "end", "density") or a.as_points:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is not None),
                                       a.cases))
     else:

@@ -42,6 +42,7 @@ from .partial import flatness, looks_one_sided
 from .pose_pick import one_sided_stage, pick_by_bending
 from .rigid import Affine, cpd_affine, icp_affine_symmetric
 from .rigid_stage import polish_index, rigid_stage, working_frame
+from .scan_density import even_density, kept_index
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
                            left_out, lid_kept, lid_warning, mask_of, on_whole, refuse_several_feet,
                            thinned, two_parts, welded, worth_cropping)
@@ -268,7 +269,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     report = progress or (lambda f, s: None)
     # one random stream per stage: a stage's subsets then stay the same when another stage's
     # settings change, so comparing two options compares the options, not two new draws
-    rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor = _streams(opts.seed)
+    rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor, rng_density = _streams(opts.seed)
     X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
     idx_all = np.arange(len(X))            # X_all's points among the caller's
     X, FX, scan_normals = thinned(X, FX, opts.max_scan_points, rng_thin)
@@ -299,17 +300,30 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     seems_one_sided = looks_one_sided(X, flat[1])
     one_sided = method == "graph" and (opts.one_sided == "on" or (
         opts.one_sided == "auto" and seems_one_sided))
+    # a scan sampled much more densely in places: the pose stages see it through an evener
+    # subset (core.scan_density), and its length and axes are taken on that one too
+    density = None
+    if method == "graph" and opts.even_density and not one_sided and FX is None and scan_normals is None:
+        # bare points only: a mesh's vertices crowd where its meshing put them (decimation where
+        # it curves, a cap as the scanner's software closed it), and its pose stages did better
+        # on them as they are (docs/method-notes.md, "Scans denser in places")
+        density = even_density(Xn, rng_density)
+    even, scan_weight = (None, None) if density is None else (density.idx, density.weight)
+    if even is not None:
+        nx = normalizing_similarity(X[even])
+        Xn = nx.apply(X)
     refuse_several_feet(Xn, one_sided)
     # the scan points pairing scan -> template in the polishes: one set, the same points in
-    # the rigid and the affine stage (the icp baseline and one-sided scans draw their own)
-    polish = polish_index(len(X), rng) if method != "icp" and not one_sided else None
+    # the rigid and the affine stage (the icp baseline and one-sided scans draw their own);
+    # for an unevenly dense scan, the evener subset
+    polish = polish_index(len(X), rng) if method != "icp" and not one_sided and even is None else even
     candidates = []                    # one-sided, pick_by_bending: the rigid poses the graph's
                                        # fit decides among
     if one_sided:
         T, mirrored, margin, sigma2, candidates = one_sided_stage(Xn, Vn, opts, rng)
     else:
         poses = {}                     # each side's pose, for the ankle-cut check below
-        T, mirrored, margin, sigma2 = rigid_stage(Xn, Vn, opts, method, rng, polish, poses)
+        T, mirrored, margin, sigma2 = rigid_stage(Xn, Vn, opts, method, rng, polish, poses, even)
     # how far the kept rigid pose is from the scan (trimmed symmetric distance; whole feet at
     # most 0.0198): past MISPOSED the result says the pose may be wrong
     pose_score = poses[mirrored][1] if not one_sided and poses.get(mirrored) else float("nan")
@@ -365,7 +379,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             r.seconds = time.perf_counter() - t_start
             return r
     start = _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
-                      sigma2, pose_score, None, "")
+                      sigma2, pose_score, None, "", even, scan_weight)
     seen = []                              # a cut scan's poses a poor fit chooses among
     refit = ""                             # the distortion refit: "" not run, "kept", "dropped"
     distortion = None                      # the kept fit's landmark_distortion, where known
@@ -464,8 +478,10 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
 # ----------------------------------------------------------------------------- stages
 
 def _streams(seed):
-    """The random streams of one run: rigid, surface, affine, fit, thinning, floor."""
-    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6))
+    """The random streams of one run: rigid, surface, affine, fit, thinning, floor, density
+    (spawned children do not depend on how many are spawned: a stream added last leaves the
+    others as they were)."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7))
 
 
 def working_scan(target_points, target_faces=None, options: Options | None = None):
@@ -503,6 +519,9 @@ class _ScanPose:
     pose_score: float
     cut: object
     capped: str
+    even: np.ndarray | None = None     # an unevenly dense scan's evener subset (core.scan_density;
+                                       # then also the polish set), which its CPDs sample,
+    weight: np.ndarray | None = None   # and its points' weights in the graph's scan -> template pairs
 
 
 def _match_cut(s: _ScanPose, poses: dict, Vn, Ln, names, nx, opts: Options, method: str, rng,
@@ -538,23 +557,25 @@ def _match_cut(s: _ScanPose, poses: dict, Vn, Ln, names, nx, opts: Options, meth
                     # the cut is looked for first from the side the low part's fit
                     # chose (from the whole template's, case_022 at 10 cm went wrong)
                     first = rigid_stage(s.Xn, Vn[low_part(Vn, names, Ln)], opts, method, rng,
-                                        s.polish, poses)[1]
+                                        s.polish, poses, s.even)[1]
                     continue
             break
         rounds += 1
         if found.scan_cap is not None:
             X, FX, X_all, FX_all, idx_all, normals = left_out(
                 ~found.scan_cap, s.X, s.FX, s.X_all, s.FX_all, s.idx_all, s.normals)
+            even = None if s.even is None else kept_index(s.even, ~found.scan_cap)
             s = replace(s, X=X, FX=FX, X_all=X_all, FX_all=FX_all, idx_all=idx_all, normals=normals,
-                        Xn=nx.apply(X), polish=polish_index(len(X), rng),
-                        capped="lid" if found.lid or s.capped == "lid" else "edge")
+                        Xn=nx.apply(X), polish=polish_index(len(X), rng) if even is None else even,
+                        capped="lid" if found.lid or s.capped == "lid" else "edge", even=even,
+                        weight=None if s.weight is None else s.weight[~found.scan_cap])
         elif s.cut is not None and np.mean(found.template_kept != s.cut.template_kept) < 0.01:
             s = replace(s, cut=found)
             break
         poses = {}
         report(0.05, "rigid alignment below the ankle cut")
         T, mirrored, margin, sigma2 = rigid_stage(s.Xn, Vn[found.template_kept], opts, method, rng,
-                                                  s.polish, poses)
+                                                  s.polish, poses, s.even)
         s = replace(s, cut=found, T=T, mirrored=mirrored, margin=margin, sigma2=sigma2,
                     pose_score=poses[mirrored][1])
         first = mirrored
@@ -648,7 +669,7 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
     target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
         normals=None if s.normals is None else s.normals @ s.T.R,
-        border=method == "graph" and opts.cloud_border)
+        border=method == "graph" and opts.cloud_border, weights=s.weight)
     if method == "graph" and opts.skip_open_edge and graph_fit is None:
         fitted = mark_open_edge(s, Vw, Xw, target, fitted, Fw, None if up is None else M @ up)
     A4 = None
@@ -660,7 +681,7 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
             t = time.perf_counter()
             report(0.1, "affine alignment")
             Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, s.sigma2, rng_affine, target.tree, s.polish,
-                                      fitted)
+                                      fitted, s.even)
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         if graph_fit is not None:               # fitted already, from each pose
@@ -685,17 +706,20 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
     return _Deformation(M, Vw, Xw, target, Yd, LYd, fit_pts, energy, trace, iterations, bending, A4)
 
 
-def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None):
+def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None, even=None):
     """Affine CPD, then a symmetric affine ICP polish; returns the moved points and the 4x4.
 
     Without the CPD (affine_cpd=False, the ICP from the rigid fit) footbench's medians
     were lower, but on the real scans the ICP alone bent the template to the scan's
     different ankle cut (left/right disagreement 7.6 mm instead of 3.6): CPD's outlier
-    model keeps what the template does not have from pulling it."""
+    model keeps what the template does not have from pulling it. even: an unevenly dense
+    scan's evener subset (core.scan_density), which the CPD samples instead of the whole."""
     aff = Affine(np.eye(3), np.zeros(3))
     Vf = Vw if fitted is None else Vw[fitted]     # fitted: the template below a scan's ankle cut
     if opts.affine_cpd:
-        si, sx = even_subsample(Vf, opts.cpd_points, rng), subsample(len(Xw), opts.cpd_points, rng)
+        si = even_subsample(Vf, opts.cpd_points, rng)
+        sx = subsample(len(Xw), opts.cpd_points, rng) if even is None else even[
+            subsample(len(even), opts.cpd_points, rng)]
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
         aff, _, _ = cpd_affine(Xw[sx], Vf[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
     aff = icp_affine_symmetric(Xw, Vf[even_subsample(Vf, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x,

@@ -53,6 +53,8 @@ class TargetSurface:
                                      # pairs keep their weight however far (RIM_PULL)
     border: CloudBorder | None = None  # a bare cloud's neighbourhoods, where forward pairs beyond
                                      # its border or a hole's rim are dropped (core.cloud_border)
+    weights: np.ndarray | None = None  # per point: its share of the skin where the scan's density
+                                     # varies (core.scan_density), for its reverse pair's weight
 
     def __post_init__(self):
         if self.pull is None:
@@ -60,17 +62,24 @@ class TargetSurface:
         # queried every iteration: in Z-order, the same pairs come ~10 % faster
         self.pull = self.pull[spatial_order(self.points[self.pull])]
         self.pull_points = self.points[self.pull]           # gathered once, used every iteration
+        # the pulling points' weights, mean 1 (the reverse term weighs what it weighed), or None
+        self.pull_weight = None
+        if self.weights is not None:
+            w = self.weights[self.pull]
+            self.pull_weight = w / w.mean()
 
     @staticmethod
     def build(points: np.ndarray, faces: np.ndarray | None = None, max_pull: int | None = None,
               rng: np.random.Generator | None = None,
-              normals: np.ndarray | None = None, border: bool = False) -> "TargetSurface":
+              normals: np.ndarray | None = None, border: bool = False,
+              weights: np.ndarray | None = None) -> "TargetSurface":
         """max_pull: at most this many scan points (a uniform random subset, so outliers are
         not over-represented) form the reverse pairs, each with the same weight, so that the
         reverse term stops growing with the scan's density; None = all. The forward pairs
         always see every point. normals: oriented unit normals, if known (those of a mesh
         that was thinned to points). border: a bare cloud's pairs beyond its border are
-        dropped (Options.cloud_border)."""
+        dropped (Options.cloud_border). weights: per point, its share of the skin (an
+        unevenly dense scan's, core.scan_density), which its reverse pair takes."""
         tree = cKDTree(points)
         cloud = None
         if normals is not None:
@@ -86,7 +95,7 @@ class TargetSurface:
         pull = None
         if max_pull is not None and len(points) > max_pull:
             pull = subsample(len(points), max_pull, rng or np.random.default_rng(0))
-        return TargetSurface(points, normals, oriented, tree, spacing, pull, border=cloud)
+        return TargetSurface(points, normals, oriented, tree, spacing, pull, border=cloud, weights=weights)
 
     def orient_like(self, P: np.ndarray, N: np.ndarray, trust: float = 0.0) -> None:
         """Give point-cloud normals a side: that of the nearest of the aligned template's normals.
@@ -205,6 +214,10 @@ def _add_reverse(Vd, Nd, c, rho, target, m, rev, nu, passive=None):
     # scan up to the whole scan's pull let the reverse term outweigh the forward one 10 to 1
     # (the standard suite's meshes resampled to 30k points: 4.08 mm against 2.74 now)
     wr = np.full(len(i), float(m.reverse))
+    if target.pull_weight is not None:
+        # a scan sampled five times more densely at the heel would pull the template there five
+        # times harder (core.scan_density)
+        wr *= target.pull_weight
     if nu is not None:
         wr *= np.exp(-(d * d) / (2.0 * nu * nu))
         if target.rim is not None:

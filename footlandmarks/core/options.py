@@ -41,6 +41,12 @@ class Options:
                                       # of this many (None = all): as accurate, 300k points
                                       # 6 s -> ~1.6 s; measurements still use a whole mesh
     robust: bool = True               # Welsch-weighted pairs + facing test (outliers, partial scans)
+    even_density: bool = True         # a bare cloud sampled far more densely in places: the rigid
+                                      # and affine stages see it through an evener subset, its
+                                      # reverse pairs weigh its share of the skin (core.scan_density;
+                                      # ten meshes drawn as 8000 points with six dense patches
+                                      # 4.97 -> 2.86 mm, one side 20x the other 11.36 -> 3.21);
+                                      # evenly sampled clouds and meshes untouched
     skip_open_edge: bool = True       # a mesh scan with an open edge (a sole or patch the scanner
                                       # never saw): template points whose closest scan point is
                                       # on that edge pair with nothing (ours)
@@ -123,7 +129,8 @@ class Options:
         base = Options(n_nodes=500, k=10, graph_neighbors=10, node_sampling="random", weighting="inverse",
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
-                       affine=False, snap_landmarks=False, robust=False, side="same", one_sided="off",
+                       affine=False, snap_landmarks=False, robust=False, even_density=False,
+                       side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        skip_open_edge=False, cloud_border=False, gap_radius=None,
                        pick_by_bending=False, rim_band=None, max_bending=None, max_distortion=None,

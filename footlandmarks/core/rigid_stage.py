@@ -26,8 +26,11 @@ SIDE_DECIDED = 2.0                    # side votes: a gap of the first two beyon
                                       # on 49): the third, an affine ICP per side, is then skipped
 
 
-def rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=None):
+def rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=None, even=None):
     """(T template_n -> target_n, mirrored?, side score margin, CPD sigma^2).
+
+    even: an unevenly dense scan's evener subset (indices, core.scan_density): the CPDs
+    sample it and take their start axes from it, not from the whole.
 
     side="auto" fits the template and its mirror image and keeps the likelier:
     a right foot is a mirrored left foot, and the landmark names stay right
@@ -43,13 +46,14 @@ def rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=None
     fits = {}
     tree_x = cKDTree(Xn)             # built once: a real scan's tree costs more than the fits using it
     Xr = Xn if polish is None else Xn[polish]
+    Xc = Xn if even is None else Xn[even]
     for mirrored in sides:
         Vs = Vn @ MIRROR.T if mirrored else Vn
         if method == "icp":
             T, score = icp_baseline(Xn, Vs, rng)
             fits[mirrored] = _SideFit([score / 0.006], T, None, score)
             continue
-        rig = multi_start_cpd(Xn, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
+        rig = multi_start_cpd(Xc, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
                               scale_bounds=opts.scale_bounds)
         # CPD on subsets with an outlier weight leaves a small bias (scale a little low); a
         # trimmed ICP on the dense sets polishes it (exact for a scan equal to the template)
