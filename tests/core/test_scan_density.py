@@ -102,3 +102,26 @@ def test_a_scan_with_dense_patches_keeps_its_pose(template_5k, standard_dir):
         err[on] = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
     assert err[True] < 5.0
     assert err[False] > err[True] + 2.0
+
+
+def test_the_uneven_draws_lie_on_the_foot_and_are_as_dense_as_asked(standard_dir, template_5k):
+    """scan_defects.resampled_unevenly (behind tools/scan_defects.py density): points on the
+    case's surface (0.3 mm of noise), and the step's dense side as many times denser as asked."""
+    from scipy.spatial import cKDTree
+    from footlandmarks.scan_defects import upright
+    _, _, lm = template_5k
+    m, truth = load_case(standard_dir, "case_004")
+    g = truth["landmarks"]
+    even = resampled_unevenly(m.vertices, m.faces, g, lm, "even", 8000, 0)
+    assert even.shape == (8000, 3)
+    assert np.median(cKDTree(m.vertices).query(even)[0]) < 0.003        # by the vertices, 2-3 mm apart
+    step = resampled_unevenly(m.vertices, m.faces, g, lm, "step", 8000, 0, ratio=10.0)
+    Xt, St = upright(m.vertices, g, lm)[0], upright(step, g, lm)[0]
+    mid = 0.5 * (Xt[:, 1].min() + Xt[:, 1].max())
+    ev = upright(even, g, lm)[0]
+    # per unit area (the even draw's share of each side), the dense side's points against the other's
+    share = np.mean(ev[:, 1] > mid)
+    ratio = (np.mean(St[:, 1] > mid) / share) / (np.mean(St[:, 1] <= mid) / (1 - share))
+    assert 8.0 < ratio < 12.5
+    with pytest.raises(ValueError, match="kind must be one of"):
+        resampled_unevenly(m.vertices, m.faces, g, lm, "stripes")
