@@ -48,9 +48,9 @@ UNEVEN = 2.5            # HIGH / LOW at or above this: the pose stages get the e
 MIN_KEPT = 1000         # the subset keeps at least this many points (or all of a smaller scan)
 
 
-def neighbour_counts(P: np.ndarray, radius: float = RADIUS) -> np.ndarray:
-    """Points of P within radius of each point of P (itself included)."""
-    return cKDTree(P).query_ball_point(P, radius, return_length=True).astype(float)
+def neighbour_counts(P: np.ndarray, radius: float = RADIUS, tree: cKDTree | None = None) -> np.ndarray:
+    """Points of P within radius of each point of P (itself included); tree: cKDTree(P) if at hand."""
+    return (tree or cKDTree(P)).query_ball_point(P, radius, return_length=True).astype(float)
 
 
 def area_quantiles(counts: np.ndarray, qs) -> np.ndarray:
@@ -89,7 +89,8 @@ def even_density(Xn: np.ndarray, rng: np.random.Generator, uneven: float = UNEVE
     idx = np.arange(n) if n <= SAMPLE else np.sort(subsample(n, SAMPLE, rng))
     if len(idx) <= MIN_KEPT:
         return None
-    c = neighbour_counts(Xn[idx])
+    tree = cKDTree(Xn[idx])
+    c = neighbour_counts(Xn[idx], tree=tree)
     ratio, skin = unevenness(c)
     if ratio < uneven:
         return None
@@ -99,7 +100,7 @@ def even_density(Xn: np.ndarray, rng: np.random.Generator, uneven: float = UNEVE
     p[skin] = np.minimum(1.0, c_low / c[skin])
     p[~skin] = float(np.median(p[skin]))          # strays keep the share they had
     # every point's weight: a judged point's own, the others' their nearest judged point's
-    weight = p if n == len(idx) else p[cKDTree(Xn[idx]).query(Xn)[1]]
+    weight = p if n == len(idx) else p[tree.query(Xn)[1]]
     # drawn from every point (a dense scan keeps more than its judged sample would: the hard
     # suite's case_004, 30k noisy points with outliers, 4.58 -> 4.38 mm over three seeds), at
     # most SAMPLE of them: the ICP polishes pair that many scan points at most anyway
