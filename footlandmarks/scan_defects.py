@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.geometry import faces_within, median_spacing, rotation_about
+from .core.geometry import faces_within, median_spacing, rotation_about, sample_mesh_surface
 from .core.rigid import weighted_similarity
 
 
@@ -182,12 +182,7 @@ def resampled_unevenly(points, faces, truth_landmarks, template_landmarks, kind=
         centres = Xt[rng.choice(len(Xt), 6, replace=False)]
         d2 = ((c[:, None, :] - centres[None]) ** 2).sum(axis=2).min(axis=1)
         dens = 1.0 + 15.0 * np.exp(-d2 / (2 * 0.025 ** 2))
-    area = 0.5 * np.linalg.norm(np.cross(Xt[F[:, 1]] - Xt[F[:, 0]], Xt[F[:, 2]] - Xt[F[:, 0]]), axis=1)
-    w = area * dens
-    f = rng.choice(len(F), n, p=w / w.sum())
-    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)    # uniform in each triangle
-    A, B, C = (Xt[F[f, i]] for i in range(3))
-    P = (1 - r1)[:, None] * A + (r1 * (1 - r2))[:, None] * B + (r1 * r2)[:, None] * C
+    P = sample_mesh_surface(Xt, F, n, rng, density=dens)[0]
     return T.apply(P + rng.normal(0.0, 3e-4, P.shape))
 
 

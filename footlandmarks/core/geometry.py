@@ -254,12 +254,15 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 def sample_mesh_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Generator,
-                        N: np.ndarray | None = None):
+                        N: np.ndarray | None = None, density: np.ndarray | None = None):
     """n points uniformly over a triangle mesh's area, with the vertex normals blended
-    barycentrically at each (unit; N: the vertex normals if at hand)."""
+    barycentrically at each (unit; N: the vertex normals if at hand). density: a relative
+    density per face (None: even)."""
     N = vertex_normals(V, F) if N is None else N
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    if density is not None:
+        area = area * density
     f = rng.choice(len(F), n, p=area / area.sum())
     u, v = rng.random(n), rng.random(n)
     flip = u + v > 1

@@ -45,7 +45,7 @@ class Options:
                                       # and affine stages see it through an evener subset, its
                                       # reverse pairs weigh its share of the skin (core.scan_density;
                                       # ten meshes drawn as 8000 points with six dense patches
-                                      # 4.97 -> 2.86 mm, one side 20x the other 11.36 -> 3.21);
+                                      # 4.40 -> 2.78 mm, one side 20x the other 10.86 -> 3.26);
                                       # evenly sampled clouds and meshes untouched
     skip_open_edge: bool = True       # a mesh scan with an open edge (a sole or patch the scanner
                                       # never saw): template points whose closest scan point is

@@ -7,8 +7,8 @@ stages see the scan through small random subsets (their CPDs) and through the sc
 half of their ICP polishes and side scores: each scan point one vote, so a part sampled ten
 times more densely pulls ten times harder and the pose goes to it; the graph's reverse pairs
 likewise (each scan point pulls its closest template point). Ten standard meshes drawn as 8000
-bare points with six patches up to 16x denser than the rest: 4.97 mm mean against 2.83 drawn
-evenly; one side 20x the other: 11.36, five failures (tools/scan_defects.py density). The
+bare points with six patches up to 16x denser than the rest: 4.40 mm mean against 2.82 drawn
+evenly; one side 20x the other: 10.86, three failures (tools/scan_defects.py density). The
 template -> scan pairs need nothing: each template point finds its nearest scan point however
 many there are.
 
@@ -24,7 +24,7 @@ the reverse pairs. The scan counts as uneven when the area's HIGH quantile of th
 UNEVEN times its LOW one or more: evenly drawn clouds read 1.2-1.6, the patches 4-9, the 20x
 side 16-21, a gradient along the foot (the heel 5x the toes) 1.8-2.0 and the hard suite's
 clouds up to 2.3 (some of them are sampled unevenly too, for reasons of the generator's own).
-Gradients are left alone: at 1.7 the heel's gradient went 4.24 -> 3.19 mm, but the standard
+Gradients are left alone: at 1.7 the heel's gradient went 4.24 -> 3.19 mm (an earlier draw), but the standard
 suite's meshes given as bare vertices (decimated, denser where they curve: 1.8-2.4) went 2.63 ->
 2.81 (docs/method-notes.md, "Scans denser in places").
 

@@ -91,11 +91,11 @@ def test_the_paper_preset_takes_the_scan_as_it_is():
 
 
 def test_a_scan_with_dense_patches_keeps_its_pose(template_5k, standard_dir):
-    """case_009's mesh drawn as 8000 bare points with six patches up to 16x denser than the rest:
+    """case_010's mesh drawn as 8000 bare points with six patches up to 16x denser than the rest:
     the CPDs' random subsets fell mostly on the patches, and the pose chosen on them was off
-    (6.39 mm); through the evener subset it is found: 3.14 mm."""
+    (7.14 mm); through the evener subset it is found: 2.67 mm."""
     V, F, lm = template_5k
-    X, truth = _case(standard_dir, template_5k, "case_009", "patches")
+    X, truth = _case(standard_dir, template_5k, "case_010", "patches")
     err = {}
     for on in (True, False):
         r = predict_landmarks(V, lm, X, template_faces=F, even_density=on)
