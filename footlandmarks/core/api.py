@@ -29,6 +29,7 @@ from .ankle_cut import MISPOSED, cut_warning, find_cut, low_part
 from .baselines import cpd_nonrigid
 from .blas_threads import one_blas_thread
 from .correspondences import TargetSurface
+from .cpd_sampling import template_density_weights, weighted_draw
 from .diagnostics import diagnostics, fit_warnings, scale_limits, snap, stretch
 from .distortion import landmark_distortion
 from .errors import FootLandmarksError, InputError, SeveralPartsError
@@ -681,7 +682,8 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
             t = time.perf_counter()
             report(0.1, "affine alignment")
             Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, s.sigma2, rng_affine, target.tree, s.polish,
-                                      fitted, s.even)
+                                      fitted, s.even, opts.cpd_sampling == "all" or (
+                                          opts.cpd_sampling == "clouds" and s.FX is None))
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         if graph_fit is not None:               # fitted already, from each pose
@@ -706,20 +708,28 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
     return _Deformation(M, Vw, Xw, target, Yd, LYd, fit_pts, energy, trace, iterations, bending, A4)
 
 
-def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None, even=None):
+def _affine_stage(Xw, Vw, Lw, opts, sigma2, rng, tree_x=None, polish=None, fitted=None, even=None,
+                  weighted=False):
     """Affine CPD, then a symmetric affine ICP polish; returns the moved points and the 4x4.
 
     Without the CPD (affine_cpd=False, the ICP from the rigid fit) footbench's medians
     were lower, but on the real scans the ICP alone bent the template to the scan's
     different ankle cut (left/right disagreement 7.6 mm instead of 3.6): CPD's outlier
     model keeps what the template does not have from pulling it. even: an unevenly dense
-    scan's evener subset (core.scan_density), which the CPD samples instead of the whole."""
+    scan's evener subset (core.scan_density), which the CPD samples instead of the whole.
+    weighted: the CPD draws the scan's points with the template's vertex density
+    (core.cpd_sampling) instead of uniformly."""
     aff = Affine(np.eye(3), np.zeros(3))
     Vf = Vw if fitted is None else Vw[fitted]     # fitted: the template below a scan's ankle cut
     if opts.affine_cpd:
         si = even_subsample(Vf, opts.cpd_points, rng)
-        sx = subsample(len(Xw), opts.cpd_points, rng) if even is None else even[
-            subsample(len(even), opts.cpd_points, rng)]
+        pool = np.arange(len(Xw)) if even is None else even
+        if weighted:
+            # the scan's points where the template's vertices crowd (core.cpd_sampling)
+            ix, w = template_density_weights(Xw[pool], Vf, rng)
+            sx = pool[ix[weighted_draw(w, opts.cpd_points, rng)]]
+        else:
+            sx = pool[subsample(len(pool), opts.cpd_points, rng)]
         s2 = max((sigma2 or 1e-4) * 4.0, 1e-6)
         aff, _, _ = cpd_affine(Xw[sx], Vf[si], w=opts.cpd_w, max_iter=opts.affine_iterations, sigma2=s2)
     aff = icp_affine_symmetric(Xw, Vf[even_subsample(Vf, AFFINE_ICP_POINTS, rng)], aff, tree_x=tree_x,

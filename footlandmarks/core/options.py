@@ -92,6 +92,11 @@ class Options:
     affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the affine CPD
+    cpd_sampling: str = "clouds"      # how the affine CPD draws the scan's points: "clouds": a
+                                      # bare cloud's where the template's vertices crowd (core.
+                                      # cpd_sampling; 68 generated feet as 5000-point clouds 3.14 /
+                                      # 3.00 -> 2.91 / 2.73 mm), a mesh's uniformly; "all": both
+                                      # that way; "uniform": both uniformly
     affine_iterations: int = 10       # its EM iterations: stopped early, it keeps the affine
                                       # map close to the rigid one (30 scored 3.18 mm, 10: 3.00)
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
@@ -129,7 +134,8 @@ class Options:
         base = Options(n_nodes=500, k=10, graph_neighbors=10, node_sampling="random", weighting="inverse",
                        stiffness_schedule=(1.0,), iterations=30, solver="nodewise",
                        max_fit_points=None, tangential=1.0, reverse=0.0,
-                       affine=False, snap_landmarks=False, robust=False, even_density=False,
+                       affine=False, cpd_sampling="uniform", snap_landmarks=False, robust=False,
+                       even_density=False,
                        side="same", one_sided="off",
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        skip_open_edge=False, cloud_border=False, gap_radius=None,
@@ -208,6 +214,8 @@ class Options:
             problems.append("cpd_w must be within [0, 1)")
         if self.side not in ("auto", "same", "mirrored"):
             problems.append("side must be 'auto', 'same' or 'mirrored'")
+        if self.cpd_sampling not in ("clouds", "all", "uniform"):
+            problems.append("cpd_sampling must be 'clouds', 'all' or 'uniform'")
         if self.one_sided not in ("auto", "on", "off"):
             problems.append("one_sided must be 'auto', 'on' or 'off'")
         if self.template_side not in (None, "left", "right"):
