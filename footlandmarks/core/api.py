@@ -682,8 +682,7 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
             t = time.perf_counter()
             report(0.1, "affine alignment")
             Y, LY, A4 = _affine_stage(Xw, Vw, Lw, opts, s.sigma2, rng_affine, target.tree, s.polish,
-                                      fitted, s.even, opts.cpd_sampling == "all" or (
-                                          opts.cpd_sampling == "clouds" and s.FX is None))
+                                      fitted, s.even, opts.cpd_sampling == "template")
             timings["affine"] = time.perf_counter() - t
         t = time.perf_counter()
         if graph_fit is not None:               # fitted already, from each pose

@@ -92,11 +92,10 @@ class Options:
     affine_cpd: bool = True           # start it with an affine CPD (False: from the rigid fit)
     cpd_w: float = 0.1                # CPD outlier weight
     cpd_points: int = 600             # points per set in the affine CPD
-    cpd_sampling: str = "clouds"      # how the affine CPD draws the scan's points: "clouds": a
-                                      # bare cloud's where the template's vertices crowd (core.
-                                      # cpd_sampling; 68 generated feet as 5000-point clouds 3.14 /
-                                      # 3.00 -> 2.91 / 2.73 mm), a mesh's uniformly; "all": both
-                                      # that way; "uniform": both uniformly
+    cpd_sampling: str = "template"    # how the affine CPD draws the scan's points: "template":
+                                      # where the template's vertices crowd, relative to the scan's
+                                      # own density (core.cpd_sampling; standard suite seeds 0-2
+                                      # 2.93 / 2.79 -> 2.77 / 2.63 mm); "uniform": at random (before)
     affine_iterations: int = 10       # its EM iterations: stopped early, it keeps the affine
                                       # map close to the rigid one (30 scored 3.18 mm, 10: 3.00)
     scale_bounds: tuple | None = (0.8, 1.25)  # rigid scale after length normalisation (None = free);
@@ -214,8 +213,8 @@ class Options:
             problems.append("cpd_w must be within [0, 1)")
         if self.side not in ("auto", "same", "mirrored"):
             problems.append("side must be 'auto', 'same' or 'mirrored'")
-        if self.cpd_sampling not in ("clouds", "all", "uniform"):
-            problems.append("cpd_sampling must be 'clouds', 'all' or 'uniform'")
+        if self.cpd_sampling not in ("template", "uniform"):
+            problems.append("cpd_sampling must be 'template' or 'uniform'")
         if self.one_sided not in ("auto", "on", "off"):
             problems.append("one_sided must be 'auto', 'on' or 'off'")
         if self.template_side not in (None, "left", "right"):

@@ -93,15 +93,19 @@ def test_the_paper_preset_takes_the_scan_as_it_is():
 def test_a_scan_with_dense_patches_keeps_its_pose(template_5k, standard_dir):
     """case_010's mesh drawn as 8000 bare points with six patches up to 16x denser than the rest:
     the CPDs' random subsets fell mostly on the patches, and the pose chosen on them was off
-    (7.14 mm); through the evener subset it is found: 2.67 mm."""
+    (7.14 mm, the affine CPD's points drawn uniformly); through the evener subset it is found:
+    2.67 mm. The affine CPD's points drawn with the template's density (the default,
+    core.cpd_sampling) even that stage out by themselves (2.99 without the subset), and
+    both together score 2.38."""
     V, F, lm = template_5k
     X, truth = _case(standard_dir, template_5k, "case_010", "patches")
     err = {}
-    for on in (True, False):
-        r = predict_landmarks(V, lm, X, template_faces=F, even_density=on)
-        err[on] = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
-    assert err[True] < 5.0
-    assert err[False] > err[True] + 2.0
+    for on, how in ((True, "uniform"), (False, "uniform"), (True, "template")):
+        r = predict_landmarks(V, lm, X, template_faces=F, even_density=on, cpd_sampling=how)
+        err[on, how] = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
+    assert err[True, "uniform"] < 5.0
+    assert err[False, "uniform"] > err[True, "uniform"] + 2.0
+    assert err[True, "template"] < 3.5
 
 
 def test_the_uneven_draws_lie_on_the_foot_and_are_as_dense_as_asked(standard_dir, template_5k):
