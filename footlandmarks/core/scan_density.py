@@ -24,9 +24,11 @@ the reverse pairs. The scan counts as uneven when the area's HIGH quantile of th
 UNEVEN times its LOW one or more: evenly drawn clouds read 1.2-1.6, the patches 4-9, the 20x
 side 16-21, a gradient along the foot (the heel 5x the toes) 1.8-2.0 and the hard suite's
 clouds up to 2.3 (some of them are sampled unevenly too, for reasons of the generator's own).
-Gradients are left alone: at 1.7 the heel's gradient went 4.24 -> 3.19 mm (an earlier draw), but the standard
+Gradients are left alone here: at 1.7 the heel's gradient went 4.24 -> 3.19 mm (an earlier draw), but the standard
 suite's meshes given as bare vertices (decimated, denser where they curve: 1.8-2.4) went 2.63 ->
-2.81 (docs/method-notes.md, "Scans denser in places").
+2.81 (docs/method-notes.md, "Scans denser in places"). The affine CPD evens them by itself since
+it draws the scan's points with the template's density over the scan's own (core.cpd_sampling:
+the heel 5x 4.39 -> 2.92 mm).
 
 Meshes are not evened (core.api): their vertices crowd where the meshing put them.
 """

@@ -1,9 +1,11 @@
 """The affine CPD's scan points, drawn where the template's vertices crowd relative to the scan's
 own density (core.cpd_sampling)."""
 import numpy as np
+import pytest
 
 from footlandmarks.core import Options, predict_landmarks
 from footlandmarks.core.cpd_sampling import template_density_weights, weighted_draw
+from footlandmarks.core.errors import InputError
 from footlandmarks.core.landmarks import landmark_error
 from tests.conftest import load_case
 
@@ -89,6 +91,12 @@ def test_weighted_draw_takes_distinct_points_in_proportion():
 def test_the_paper_preset_and_uniform_draw_as_before():
     assert Options().cpd_sampling == "template"
     assert Options.paper().cpd_sampling == "uniform"
+
+
+def test_an_unknown_draw_is_refused_clearly(template_2k):
+    V, F, lm = template_2k
+    with pytest.raises(InputError, match="cpd_sampling must be 'template' or 'uniform'"):
+        predict_landmarks(V, lm, V, template_faces=F, cpd_sampling="curvature")
 
 
 def test_a_cloud_is_fitted_closer_with_the_templates_density(standard_dir, template_5k):
