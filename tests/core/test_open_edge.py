@@ -207,7 +207,7 @@ def test_a_scan_with_nothing_facing_down_keeps_the_heel_down(template_5k, standa
     r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, max_scan_points=max_scan_points)
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
     assert err < 6.5 and per["heel"] < 10.0, per
-    if max_scan_points == 50000:                 # (with numpy 1.24: 3.09 against 5.92, heel 5.4 / 14.9)
+    if max_scan_points == 50000:                 # (with numpy 1.24: 5.25 against 6.27, heel 8.7 / 15.5)
         off = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, template_up=None)
         off_err, off_per = landmark_error(off.landmarks, truth["landmarks"], 1000.0)
         assert off_err > err + 0.5 and off_per["heel"] > max(12.0, per["heel"] + 4.0), off_per
