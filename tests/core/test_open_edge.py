@@ -263,7 +263,7 @@ def test_bare_points_open_below_lose_the_template_turned_down_past_their_lowest_
     X, _ = without_sole(m.vertices, m.faces, truth["landmarks"], lm, facing_down=0.0)
     r = predict_landmarks(V, lm, X, template_faces=F)
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0)
-    assert err < 6.5 and per["heel"] < 10.0, per
+    assert err < 5.5 and per["heel"] < 10.0, per
     whole, truth = load_case(standard_dir, "case_000")          # a point-cloud case
     assert whole.faces is None
     a = predict_landmarks(V, lm, whole.vertices, template_faces=F)
