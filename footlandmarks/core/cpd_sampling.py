@@ -29,12 +29,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import subsample
+from .scan_density import neighbour_counts, on_skin
 
 RADIUS = 0.04           # neighbourhood radius, working frame (unit: the template's length)
 POWER = 2.0             # weight = (template density / scan density) ** POWER (1: 2.97 / 2.88 mm)
 SAMPLE = 8000           # larger scans and templates are judged on a uniform subset of this many
-MIN_NEIGHBOURS = 5      # a scan point with fewer within RADIUS (itself counted) is a stray ...
-ISOLATED = 30.0         # ... and one with under 1/ISOLATED of the median count
 
 
 def template_density_weights(X: np.ndarray, V: np.ndarray, rng: np.random.Generator,
@@ -46,10 +45,12 @@ def template_density_weights(X: np.ndarray, V: np.ndarray, rng: np.random.Genera
     iv = np.arange(len(V)) if len(V) <= SAMPLE else subsample(len(V), SAMPLE, rng)
     Xs, Vs = X[ix], V[iv]
     tree_v = cKDTree(Vs)
-    c_v = tree_v.query_ball_point(Vs, radius, return_length=True).astype(float)
-    c_x = cKDTree(Xs).query_ball_point(Xs, radius, return_length=True).astype(float)
-    w = (c_v[tree_v.query(Xs)[1]] / c_x) ** power
-    stray = c_x < max(MIN_NEIGHBOURS, float(np.median(c_x)) / ISOLATED)
+    # the template's count is needed only at the scan points' nearest vertices
+    used, at = np.unique(tree_v.query(Xs)[1], return_inverse=True)
+    c_v = neighbour_counts(Vs[used], radius, tree_v)[at]
+    c_x = neighbour_counts(Xs, radius)
+    w = (c_v / c_x) ** power
+    stray = ~on_skin(c_x)
     if stray.all():
         return ix, np.ones(len(ix))
     w[stray] = float(np.median(w[~stray]))

@@ -51,7 +51,8 @@ MIN_KEPT = 1000         # the subset keeps at least this many points (or all of 
 
 
 def neighbour_counts(P: np.ndarray, radius: float = RADIUS, tree: cKDTree | None = None) -> np.ndarray:
-    """Points of P within radius of each point of P (itself included); tree: cKDTree(P) if at hand."""
+    """Points within radius of each point of P (itself included when it is one of them): of P
+    itself, or of the points the tree holds (cKDTree(P) if at hand; another set's to count those)."""
     return (tree or cKDTree(P)).query_ball_point(P, radius, return_length=True).astype(float)
 
 
@@ -64,9 +65,15 @@ def area_quantiles(counts: np.ndarray, qs) -> np.ndarray:
     return c[np.minimum(np.searchsorted(share, qs), len(c) - 1)]
 
 
+def on_skin(counts: np.ndarray) -> np.ndarray:
+    """Which points lie on the skin, by their neighbour counts: the others (under MIN_NEIGHBOURS,
+    or under 1/ISOLATED of the median count) are strays."""
+    return counts >= max(MIN_NEIGHBOURS, float(np.median(counts)) / ISOLATED)
+
+
 def unevenness(counts: np.ndarray) -> tuple[float, np.ndarray]:
     """(HIGH / LOW area quantile of the skin's counts, mask of the skin's points)."""
-    skin = counts >= max(MIN_NEIGHBOURS, float(np.median(counts)) / ISOLATED)
+    skin = on_skin(counts)
     if skin.sum() < MIN_NEIGHBOURS:
         return 1.0, skin
     lo, hi = area_quantiles(counts[skin], [LOW, HIGH])
