@@ -108,7 +108,10 @@ def test_the_window_stays_live_and_shows_progress_while_predict_runs(session):
     # the first run's draws come sparsely (software GL compiles its shaders then: 2-4 draws
     # over ~2 s on the 2-core VM), the later ones at about the timer's 4 a second
     assert len(runs[0]) >= 2 and max(len(run) for run in runs) >= 4, shown
-    assert {"rigid alignment", "non-rigid fit"} & {p[1] for p in runs[0]}, runs[0]
+    # the stages in between show too: looked for in every run, since the first run's few draws
+    # can all miss them (a CI run on f66a6e6 drew "checking the scan", "deformation graph" and
+    # "landmarks" only; its rigid stage and fit took 0.15-0.5 s each)
+    assert any({"rigid alignment", "non-rigid fit"} & {p[1] for p in run} for run in runs), runs
 
 
 def test_esc_cancels_a_running_prediction_and_changes_nothing(session):
