@@ -16,7 +16,7 @@ only footlandmarks:
 
 Seeds 123 (30 feet) and 456 (40) gave docs/method-notes.md's "The affine CPD's scan points"
 (clouds 3.14 / 3.00 mm against meshes 2.90 / 2.54 before `cpd_sampling`); with seed 123, feet 7
-and 8 (strongly plantarflexed) fail in every form.
+and 8 (strongly plantarflexed) fail as clouds (45 mm; 6-8 mm as meshes with their faces).
 """
 from __future__ import annotations
 
