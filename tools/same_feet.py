@@ -28,14 +28,15 @@ import sys
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SHARED = os.path.join(HERE, "..", "..", "shared")
 sys.path.insert(0, os.path.join(HERE, ".."))
+
+from footlandmarks.batch import BatchError, shared_dir  # noqa: E402  (../shared, or FOOTLANDMARKS_SHARED)
 
 FORMS = ("mesh", "bare", "cloud", "full")
 
 
 def make(out: str, feet: int, seed: int) -> None:
-    sys.path.insert(0, os.path.join(SHARED, "footbench"))
+    sys.path.insert(0, os.path.join(shared_dir(), "footbench"))
     import make_footbench as mf
     os.makedirs(out, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -60,6 +61,11 @@ def make(out: str, feet: int, seed: int) -> None:
         print(f"foot_{i:03d} shape {np.round(shape, 2)} pose {np.round(pose, 2)}", flush=True)
 
 
+def foot_number(path: str) -> int:
+    """i of a foot_<i>.npz that make wrote."""
+    return int(os.path.basename(path)[5:8])
+
+
 def scan(z, form: str, rng):
     """(points, faces) of one foot in one form."""
     if form == "mesh":
@@ -75,11 +81,11 @@ def score(folder: str, forms, overrides: dict, seed: int, skip) -> int:
     from footlandmarks import suite
     from footlandmarks.core import Options, predict_landmarks
     from footlandmarks.core.landmarks import landmark_error
-    tm, lm = suite.source_template(os.path.join(SHARED, "footbench", "standard"), "5k")
+    tm, lm = suite.source_template(os.path.join(shared_dir(), "footbench", "standard"), "5k")
     names = list(lm)              # footbench's order (make_footbench.NAMES)
     opts = Options.preset("ours", seed=seed, **overrides)
     paths = [p for p in sorted(glob.glob(os.path.join(folder, "foot_*.npz")))
-             if int(os.path.basename(p)[5:8]) not in skip]
+             if foot_number(p) not in skip]
     if not paths:
         print(f"no foot_*.npz in {folder}", file=sys.stderr)
         return 2
@@ -87,7 +93,7 @@ def score(folder: str, forms, overrides: dict, seed: int, skip) -> int:
     for p in paths:
         z = np.load(p)
         truth = dict(zip(names, z["gt"]))
-        rng = np.random.default_rng(int(os.path.basename(p)[5:8]))
+        rng = np.random.default_rng(foot_number(p))
         for f in forms:
             X, F = scan(z, f, rng)
             r = predict_landmarks(tm.vertices, lm, X, template_faces=tm.faces, target_faces=F, options=opts)
@@ -127,4 +133,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except BatchError as e:                  # no shared data where it was looked for
+        print(e, file=sys.stderr)
+        sys.exit(2)
