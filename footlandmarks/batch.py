@@ -133,7 +133,8 @@ def predict_file(templates: list, scan_path: str, options, keep: bool, combine: 
     row = {"scan": name, "status": "ok", "error": "", "seconds": round(time.perf_counter() - t0, 3),
            "side": summ["side"], "side_margin": summ["side_margin"], "iterations": r.iterations,
            "fit_residual": r.fit_residual, "coverage": r.coverage, "scale": r.scale,
-           "energy": r.energy, "bending": r.bending, "refit": r.refit, "template": made["template"],
+           "energy": r.energy, "bending": r.bending, "refit": r.refit, "repose": r.repose,
+           "template": made["template"],
            "left_out_points": 0 if r.scan_kept is None else int((~r.scan_kept).sum()),
            "feet_in_scan": r.feet_in_scan,
            "combine": combine if len(templates) > 1 else "", "warnings": " | ".join(r.warnings)}

@@ -99,6 +99,9 @@ def run(suite_dir: str, methods, resolutions, n_cases=None, seed=0, overrides=No
                     # (Result.landmark_distortion; above Options.max_distortion it is warned about)
                     per_case[cid]["distortion"] = {n: round(v, 4) for n, v in r.landmark_distortion.items()}
                     per_case[cid]["refit"] = r.refit          # "", "kept" or "dropped"
+                    per_case[cid]["repose"] = r.repose        # the same for other poses' fits
+                    # how far the graph bent the template (Result.bending; null for the baselines)
+                    per_case[cid]["bending"] = r.bending if np.isfinite(r.bending) else None
                 if note:
                     per_case[cid]["error"] = note
                 bar.step(f"{mname} {res} {cid} {err:.1f} mm")

@@ -247,6 +247,7 @@ def _write_result(target, t, X, FX, result, collection_name, spread, quality) ->
         fit["footlandmarks_" + key] = float(summary[key])
     fit["footlandmarks_side"] = summary["side"]
     fit["footlandmarks_refit"] = summary["refit"]        # "", "kept" or "dropped" (Result.refit)
+    fit["footlandmarks_repose"] = summary["repose"]      # the same for other poses (Result.repose)
     for name, m in result.measurements.items():
         if m.value is not None:
             fit[MEASURE_PREFIX + name] = float(m.value)

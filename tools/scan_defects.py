@@ -50,7 +50,8 @@ as not seen (`Result.landmark_in_scan`) and its mean error. `--as-points` takes 
 *mesh* cases and registers them without their faces (bare vertices: a cloud's holes). `holes` cuts `--count` holes of `--radius` around
 random points of each *mesh* case, `--draws` sets of them per case. `--set OPTION=VALUE`
 applies to every run (e.g. `--set crop_leg=False` for the leg before the crop). Every row
-also counts the landmarks warned about as distorted (`Result.landmark_distorted`: the fit
+also counts the fits done again from other rigid poses (`Result.repose`: kept / tried) and
+the landmarks warned about as distorted (`Result.landmark_distorted`: the fit
 stretched the template around them too unevenly) and lists their errors.
 """
 from __future__ import annotations
@@ -206,6 +207,7 @@ def main(argv=None):
     unseen = {label: 0 for label, _, _ in rows}
     at = {label: [] for label, _, _ in rows}          # the landmark a hole is cut round: its error
     uneven = {label: [] for label, _, _ in rows}      # errors of landmarks warned about as distorted
+    reposed = {label: [0, 0] for label, _, _ in rows}  # fits done again from other poses: tried, kept
     if a.defect == "end" and a.clouds:
         cases = list(itertools.islice((c for c in suite.iter_cases(a.suite) if c[1].faces is None),
                                       a.cases))
@@ -227,16 +229,18 @@ def main(argv=None):
             err, per = landmark_error(r.landmarks, g, to_mm)
             errors[label].append(err)
             uneven[label] += [per[n] for n, v in r.landmark_distorted.items() if v and n in per]
+            reposed[label][0] += r.repose != ""
+            reposed[label][1] += r.repose == "kept"
             if name:
                 unseen[label] += not r.landmark_in_scan[name]
                 at[label].append(per[name])
         print(cid, "  ".join(f"{e[-1]:.2f}" for e in errors.values()), flush=True)
-    print(f"\n{'setting':34s} mean / median / max mm (fail)  s/case  distorted (their mm)"
+    print(f"\n{'setting':34s} mean / median / max mm (fail)  s/case  reposed  distorted (their mm)"
           + ("  flagged  its landmark mm" if a.defect in ("hole", "end") else ""))
     for label, _, name in rows:
         e = np.array(errors[label])
         line = (f"{label:34s} {e.mean():5.2f} / {np.median(e):5.2f} / {e.max():6.1f} ({int((e > 15).sum())})"
-                f"   {np.median(secs[label]):5.2f}"
+                f"   {np.median(secs[label]):5.2f}   {reposed[label][1]}/{reposed[label][0]:<3d}"
                 f"  {len(uneven[label]):3d} ({', '.join(f'{x:.0f}' for x in sorted(uneven[label])) or '-'})")
         if name:
             line += f"   {unseen[label]}/{len(e)}    {np.mean(at[label]):5.2f}"

@@ -42,7 +42,7 @@ from .options import Options
 from .partial import flatness, looks_one_sided
 from .pose_pick import one_sided_stage, pick_by_bending
 from .rigid import Affine, cpd_affine, icp_affine_symmetric
-from .rigid_stage import polish_index, rigid_stage, working_frame
+from .rigid_stage import other_poses, polish_index, rigid_stage, working_frame
 from .scan_density import even_density, kept_index
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
                            left_out, lid_kept, lid_warning, mask_of, on_whole, refuse_several_feet,
@@ -55,6 +55,13 @@ CUT_ROUNDS = 3                        # rigid stages run again below a scan's an
 AFFINE_ICP_POINTS = 4000              # template points in the affine ICP polish
 REFIT_STIFF = 2                       # a distortion refit's stiff stages: this many times the
                                       # iterations (case_018: the big toe 31 -> 7 mm)
+REPOSE_POSES = 3                      # a fit bending past Options.repose_bending: the other rigid
+                                      # poses fitted (feet 7 and 8 of seed 123, clouds: the right
+                                      # pose 1st-2nd of the others by its polished distance)
+REPOSE_GAIN = 0.95                    # ... and one of them is kept where its bending times its
+                                      # rigid distance to the scan is below this share of the
+                                      # first's (the 14 such fits of feet 7 and 8: 0.53-0.93;
+                                      # a leg cropped at a tilt, right already: 1.28)
 
 
 @dataclass
@@ -104,6 +111,10 @@ class Result:
                                              # done again (Options.refit_distorted): "kept" (the
                                              # second, of lower energy, is this result) or
                                              # "dropped"; "" when none was needed
+    repose: str = ""                         # a fit bending more than Options.repose_bending was
+                                             # done again from the rigid stage's next poses:
+                                             # "kept" (another pose's fit, less bent, is this
+                                             # result) or "dropped"; "" when none was needed
 
     @property
     def landmarks(self) -> dict:
@@ -131,7 +142,8 @@ class Result:
                 "side_margin": self.side_margin, "iterations": self.iterations,
                 "energy": self.energy, "fit_residual": self.fit_residual, "coverage": self.coverage,
                 "scale": self.scale, "seconds": self.seconds, "feet_in_scan": self.feet_in_scan,
-                "bending": self.bending, "refit": self.refit, "warnings": list(self.warnings)}
+                "bending": self.bending, "refit": self.refit, "repose": self.repose,
+                "warnings": list(self.warnings)}
 
 
 def predict_landmarks(template_vertices, template_landmarks, target_points, *,
@@ -270,7 +282,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     report = progress or (lambda f, s: None)
     # one random stream per stage: a stage's subsets then stay the same when another stage's
     # settings change, so comparing two options compares the options, not two new draws
-    rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor, rng_density = _streams(opts.seed)
+    (rng, rng_surface, rng_affine, rng_fit, rng_thin, rng_floor, rng_density,
+     rng_repose) = _streams(opts.seed)
     X_all, FX_all = X, FX                  # the whole scan: measured on, when a mesh
     idx_all = np.arange(len(X))            # X_all's points among the caller's
     X, FX, scan_normals = thinned(X, FX, opts.max_scan_points, rng_thin)
@@ -381,15 +394,18 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             return r
     start = _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
                       sigma2, pose_score, None, "", even, scan_weight)
+    first = start                          # the rigid stage's pose on the scan as given
     seen = []                              # a cut scan's poses a poor fit chooses among
     refit = ""                             # the distortion refit: "" not run, "kept", "dropped"
+    repose = ""                            # the other poses' fits: "" not run, "kept", "dropped"
     distortion = None                      # the kept fit's landmark_distortion, where known
     if (method == "graph" and opts.match_cut and not one_sided and scan_total is None
             and set(FRAME_NEEDS) <= set(names)):
         # not in the restart after a leg's crop: the scan's top is then where the crop cut it
-        start, seen = _match_cut(start, poses, Vn, Ln, names, nx, opts, method, rng, report)
+        start, seen = _match_cut(first, poses, Vn, Ln, names, nx, opts, method, rng, report)
     timings["rigid"] = time.perf_counter() - t_rigid
     rngs = (rng_surface, rng_affine, rng_fit)
+    repose_rngs = [copy.deepcopy(r) for r in rngs]         # the same streams for other poses' fits
     if seen:                                 # the first pose and at least one cut round's
         n = len(seen)
         each = [{} for _ in seen]            # the stages' seconds, summed over the poses below
@@ -415,6 +431,13 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         if method == "graph" and not one_sided and opts.refit_distorted and opts.max_distortion is not None:
             fit, refit, distortion = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts,
                                                          refit_rngs, report, timings)
+    if (method == "graph" and not one_sided and opts.repose_bending is not None
+            and fit.bending > opts.repose_bending):
+        first_bending = fit.bending
+        fit, start, repose = _repose(fit, start, first, Vn, Ln, F, up_template, opts, repose_rngs,
+                                     rng_repose, report, timings)
+        if repose == "kept":
+            refit, distortion = "", None           # the refit concerned the first pose's fit
     # what the rest reads of the pose kept: the scan as then fitted, the pose, its cut
     X, FX, X_all, FX_all, idx_all = start.X, start.FX, start.X_all, start.FX_all, start.idx_all
     T, mirrored, margin, pose_score = start.T, start.mirrored, start.margin, start.pose_score
@@ -441,6 +464,11 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     diag["distortion"] = landmark_distortion(Vn, F, Yd, Ln) if distortion is None else distortion
     warnings = fit_warnings(V, X, T, opts, mirrored, margin, diag, names, unit, one_sided, flat,
                          seems_one_sided)
+    if repose == "kept":
+        warnings.insert(0, f"the first pose's fit bent the template far more than fits of feet do "
+                           f"(bending {first_bending:.2f}); other rigid poses were fitted and the "
+                           f"least bent kept ({bending:.2f}): a foot pointed down, its leg raked "
+                           "back? Check the pose")
     if floor_share:
         warnings.insert(0, floor_warning(floor_share))
     if lid_share:
@@ -473,16 +501,17 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         warnings=warnings, measurements=measurements, in_scan_distance=float(diag["near"] * unit),
         scan_kept=None if len(idx_all) == n_in else mask_of(n_in, idx_all), stretch=diag["stretch"],
         bending=float(bending),
-        landmark_distortion={n: float(v) for n, v in zip(names, diag["distortion"])}, refit=refit)
+        landmark_distortion={n: float(v) for n, v in zip(names, diag["distortion"])}, refit=refit,
+        repose=repose)
 
 
 # ----------------------------------------------------------------------------- stages
 
 def _streams(seed):
-    """The random streams of one run: rigid, surface, affine, fit, thinning, floor, density
-    (spawned children do not depend on how many are spawned: a stream added last leaves the
-    others as they were)."""
-    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7))
+    """The random streams of one run: rigid, surface, affine, fit, thinning, floor, density,
+    repose (spawned children do not depend on how many are spawned: a stream added last leaves
+    the others as they were)."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8))
 
 
 def working_scan(target_points, target_faces=None, options: Options | None = None):
@@ -640,6 +669,50 @@ def _refit_if_distorted(fit: _Deformation, start: _ScanPose, Vn, Ln, F, up, opts
                          lambda f, st: report(0.95, f"refit: {st}"), {})
     timings["refit"] = time.perf_counter() - t
     return (other, "kept", None) if other.energy < fit.energy else (fit, "dropped", distortion)
+
+
+def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up, opts: Options,
+            rngs, rng, report, timings) -> tuple:
+    """A whole foot's fit that bent the template more than Options.repose_bending: the graph is
+    fitted again from the rigid stage's REPOSE_POSES next best poses (rigid_stage.other_poses:
+    every start refined and polished, both sides where the side is auto), and the pose whose
+    fit's bending times its rigid distance to the scan is least is kept, if below REPOSE_GAIN
+    times the first's. On feet plantarflexed about 40 degrees (the leg raked back in line with
+    the foot) the likeliest CPD start is the pose turned end to end, bending 0.13, while the
+    right one bends 0.08-0.12; the rigid distance keeps a fit that bends much because the scan
+    is odd (a leg cropped off at a tilt: the other side bent as much, 30 % farther from the
+    scan). Returns (fit, its pose, "kept" where another pose's fit won, else "dropped").
+    start: the fit's pose; first: the rigid stage's on the scan as given, before an ankle
+    cut's rounds (a wrong pose shows cuts that are not there), which the other poses start
+    from. rngs: the streams the first fit started with, copied for each pose's fit so that
+    each draws the same subsets."""
+    t = time.perf_counter()
+    report(0.95, "fitting other poses")
+    kept_score, others = other_poses(first.Xn, Vn, opts, rng, (start.T, start.mirrored),
+                                     REPOSE_POSES, first.polish, first.even)
+    # the other side's pose was not the side vote's: no side margin if it wins
+    tries = [replace(first, T=T, mirrored=mirrored, pose_score=score, sigma2=sigma2,
+                     margin=first.margin if mirrored == first.mirrored else 0.0)
+             for T, mirrored, score, sigma2 in others]
+    if start.cut is not None:
+        # the fit's own pose on the scan as given as well: a cut its rounds found (or its cap
+        # left out) changes what the fit bends, so every pose is judged on the same scan (foot
+        # 7 of seed 123 as a mesh: its right pose below a cut bent 0.127, the other side's
+        # uncut 0.114, the right pose uncut 0.10-0.11)
+        tries.insert(0, replace(first, T=start.T, mirrored=start.mirrored, sigma2=start.sigma2,
+                                pose_score=kept_score, margin=start.margin))
+    limit = REPOSE_GAIN * fit.bending * kept_score
+    best, best_start, best_cost = fit, start, float("inf")
+    for i, s in enumerate(tries):
+        f = _deformation(s, Vn, Ln, F, up, opts, "graph", False, None,
+                         [copy.deepcopy(r) for r in rngs],
+                         lambda fr, st, i=i: report(0.95, f"pose {i + 2} of {len(tries) + 1}: {st}"),
+                         {})
+        cost = f.bending * s.pose_score
+        if cost < min(limit, best_cost):
+            best, best_start, best_cost = f, s, cost
+    timings["repose"] = time.perf_counter() - t
+    return best, best_start, "kept" if best is not fit else "dropped"
 
 
 def template_up(opts: Options, names, Ln, Vn):

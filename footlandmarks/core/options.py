@@ -114,6 +114,11 @@ class Options:
     refit_distorted: bool = True      # ... and then fit the graph once more from the rigid pose
                                       # (no affine stage, twice the stiff iterations), keeping the
                                       # fit of lower energy (whole feet: only where warned)
+    repose_bending: float | None = 0.1  # a whole foot's fit bending more than this (Result.bending;
+                                      # the standard suite's fits up to 0.093) is fitted again from
+                                      # the rigid stage's next best poses (REPOSE_POSES), and the
+                                      # least bent fit kept: feet plantarflexed 40 degrees, turned
+                                      # end to end, 45 -> 4-6 mm (docs/method-notes.md); None = never
     pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
                                       # best rigid poses, and the least bent fit kept (ours)
     rim_band: float | None = 0.3      # one-sided scans, with pick_by_bending: after the stiff
@@ -139,7 +144,7 @@ class Options:
                        crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
                        skip_open_edge=False, cloud_border=False, gap_radius=None,
                        pick_by_bending=False, rim_band=None, max_bending=None, max_distortion=None,
-                       refit_distorted=False,
+                       refit_distorted=False, repose_bending=None,
                        coarse_stages=0, tol=2e-4,
                        scale_bounds=None)
         return replace(base, **overrides)
@@ -225,6 +230,8 @@ class Options:
             problems.append("gap_radius must be within [0, 0.1] template lengths (or None: no gaps)")
         if self.max_bending is not None and not self.max_bending > 0:
             problems.append("max_bending must be positive (or None: never warn)")
+        if self.repose_bending is not None and not self.repose_bending > 0:
+            problems.append("repose_bending must be positive (or None: never fit other poses)")
         if self.max_distortion is not None and not self.max_distortion >= 1.0:
             problems.append("max_distortion must be at least 1 (or None: never warn)")
         if self.scale_bounds is not None and not (

@@ -169,6 +169,7 @@ class RigidFit:
     cpd: CPDResult
     n_starts: int
     scores: list
+    refined: list = field(default_factory=list)   # every refined start's CPDResult, in order
 
 
 def symmetric_fit_score(TY: np.ndarray, X: np.ndarray, trim: float = 0.9,
@@ -241,7 +242,7 @@ def multi_start_cpd(X: np.ndarray, Y: np.ndarray, rng: np.random.Generator, *, w
         sc = _selection_score(select, rf, Yf, Xf)
         if best is None or sc < best[0]:
             best = (sc, rf)
-    return RigidFit(best[1].transform, best[0], best[1], len(starts), [c[0] for c in coarse])
+    return RigidFit(best[1].transform, best[0], best[1], len(starts), [c[0] for c in coarse], fine)
 
 
 def _selection_score(select, r: CPDResult, Y, X) -> float:

@@ -24,6 +24,9 @@ SIDE_DECIDED = 2.0                    # side votes: a gap of the first two beyon
                                       # (74 standard and hard whole feet: the third vote 0.6-1.45,
                                       # never against the first two; they summed 0.66-3.8, past 2.0
                                       # on 49): the third, an affine ICP per side, is then skipped
+SAME_POSE = 0.03                      # other_poses: two poses of one side whose template points lie
+                                      # this far apart on average (normalised, ~8 mm on a foot) are
+                                      # one pose (starts that converged together)
 
 
 def rigid_stage(Xn, Vn, opts: Options, method: str, rng, polish=None, poses=None, even=None):
@@ -96,6 +99,48 @@ class _SideFit:
     sigma2: float | None
     score: float | None
     polished: np.ndarray | None = None
+
+
+def other_poses(Xn, Vn, opts: Options, rng, kept: tuple, n: int, polish=None, even=None) -> tuple:
+    """(kept's trimmed symmetric distance to the scan, up to n rigid poses unlike kept = (T,
+    mirrored?), best first: [(T, mirrored?, its distance, CPD sigma^2)]), the distances all of
+    the same template points. Every start of the multi-start CPD is refined
+    (not the likeliest three alone) and polished like the rigid stage's own pose, on each side
+    the options allow; poses within SAME_POSE of a better one, or of kept, are one.
+
+    For a fit that bent the template far more than feet bend (api._repose): on strongly
+    plantarflexed feet (the leg raked back 45 degrees) CPD's likelihood on 200 points ranks a
+    pose turned end to end first, while the right pose, polished, fits the scan closer
+    (docs/method-notes.md, "A pose the graph bends less")."""
+    tree_x = cKDTree(Xn)
+    Xr = Xn if polish is None else Xn[polish]
+    Xc = Xn if even is None else Xn[even]
+    found, kept_score = [], None
+    for mirrored in side_hypotheses(opts):
+        Vs = Vn @ MIRROR.T if mirrored else Vn
+        rig = multi_start_cpd(Xc, Vs, rng, w=opts.cpd_w, n_roll=opts.n_roll,
+                              scale_bounds=opts.scale_bounds, keep=2 * opts.n_roll)     # every start
+        Vp = Vs[even_subsample(Vs, 1500, rng)]
+        same = [kept[0].apply(Vp)] if kept[1] == mirrored else []
+        if same:
+            kept_score = symmetric_fit_score(same[0], Xn, tree_x=tree_x, X_rev=Xr)
+        polished = []
+        for r in rig.refined:
+            T, _, _ = icp_scaled(Xn, Vp, r.transform, max_iter=10, trim=0.9, tol=1e-5,
+                                 scale_bounds=opts.scale_bounds, tree=tree_x)
+            Y = T.apply(Vp)
+            polished.append((symmetric_fit_score(Y, Xn, tree_x=tree_x, X_rev=Xr), T, r.sigma2, Y))
+        polished.sort(key=lambda p: p[0])
+        for score, T, sigma2, Y in polished:
+            if all(np.mean(np.linalg.norm(Y - Z, axis=1)) > SAME_POSE for Z in same):
+                same.append(Y)
+                found.append((T, mirrored, score, sigma2))
+    found.sort(key=lambda p: p[2])
+    if kept_score is None:                  # kept on a side the options no longer allow
+        Vk = Vn @ MIRROR.T if kept[1] else Vn
+        kept_score = symmetric_fit_score(kept[0].apply(Vk[even_subsample(Vk, 1500, rng)]), Xn,
+                                         tree_x=tree_x, X_rev=Xr)
+    return kept_score, found[:n]
 
 
 def side_hypotheses(opts: Options) -> tuple:

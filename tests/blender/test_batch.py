@@ -62,6 +62,7 @@ def test_batch_three_scans_one_broken(tmp_path, standard_dir):
     assert 0.2 < float(rows[1]["measure_foot_length"]) < 0.32 and rows[1]["side"] == "same"
     assert float(rows[1]["heel_distortion"]) >= 1.0 and rows[1]["heel_distorted"] == "0"
     assert rows[1]["refit"] in ("", "kept", "dropped")
+    assert rows[1]["repose"] in ("", "kept", "dropped")
     assert (out / "results.blend").is_file()
 
 

@@ -51,6 +51,7 @@ def test_predict_on_real_data(scene_with_find):
         assert 1.0 <= e.get("distortion") < 2.0 and e.get("distorted") == 0
     assert 0.2 < fits[0]["measure_foot_length"] < 0.32        # metres: an adult foot
     assert fits[0]["footlandmarks_refit"] == ""                # nothing distorted: no refit
+    assert fits[0]["footlandmarks_repose"] == ""               # a foot's bending: no other poses
     # user's objects bit-identical; the template keeps exactly its own landmarks
     assert (mesh_bytes(tmpl), mesh_bytes(scan)) == before
     assert sorted(c.name for c in tmpl.children) == tmpl_children

@@ -21,6 +21,7 @@ def test_bench_writes_the_table_and_the_json_keys(standard_dir, tmp_path, capsys
     assert 0 < cell["mean_mm"] < 10 and cell["failures"] == 0
     case = cell["per_case"]["case_000"]           # and what the fit says of itself, per landmark
     assert set(case["distortion"]) == set(case["per_landmark_mm"]) and case["refit"] in ("", "kept", "dropped")
+    assert case["repose"] in ("", "kept", "dropped") and case["bending"] > 0
     assert all(v >= 1.0 for v in case["distortion"].values())
 
 

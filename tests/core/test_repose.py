@@ -1,0 +1,81 @@
+"""A fit that bends the template far more than feet bend is done again from the rigid stage's
+other poses, and the least bent kept (Options.repose_bending, api._repose): what saves a foot
+pointed down, whose likeliest CPD pose is turned end to end."""
+import numpy as np
+import pytest
+
+import footlandmarks.core.api as api
+from footlandmarks.core import Options, predict_landmarks
+from footlandmarks.core.geometry import Similarity, normalizing_similarity, rotation_about
+from footlandmarks.core.landmarks import landmark_error
+from footlandmarks.core.rigid_stage import SAME_POSE, other_poses
+from tests.conftest import load_case
+
+END_TO_END = Similarity(1.0, rotation_about(np.array([0.0, 0.0, 1.0]), np.pi), np.zeros(3))
+
+
+def end_to_end_first(monkeypatch):
+    """The rigid stage keeps its pose turned end to end about the template's up axis (as it
+    does on strongly plantarflexed feet): heel where the toes are."""
+    real = api.rigid_stage
+
+    def wrong(Xn, Vn, opts, method, rng, polish=None, poses=None, even=None):
+        T, mirrored, margin, sigma2 = real(Xn, Vn, opts, method, rng, polish, poses, even)
+        T = T.compose(END_TO_END)
+        if poses is not None:
+            poses[mirrored] = (T, poses[mirrored][1])
+        return T, mirrored, margin, sigma2
+    monkeypatch.setattr(api, "rigid_stage", wrong)
+
+
+def test_a_pose_turned_end_to_end_is_found_again_by_the_bending(standard_dir, template_5k, monkeypatch):
+    V, F, lm = template_5k
+    mesh, truth = load_case(standard_dir, "case_001")
+    g = {k: np.asarray(v) for k, v in truth["landmarks"].items()}
+    plain = predict_landmarks(V, lm, mesh.vertices, template_faces=F, target_faces=mesh.faces)
+    assert plain.repose == "" and "repose" not in plain.stage_seconds      # a foot's fit: not needed
+    end_to_end_first(monkeypatch)
+    # the cut rounds and the leg's crop left out: they look at the wrong pose in their own ways
+    kw = dict(template_faces=F, target_faces=mesh.faces, match_cut=False, crop_leg=False)
+    stuck = predict_landmarks(V, lm, mesh.vertices, repose_bending=None, **kw)
+    found = predict_landmarks(V, lm, mesh.vertices, **kw)
+    assert stuck.bending > Options().repose_bending and stuck.repose == ""
+    assert landmark_error(stuck.landmarks, g, 1000.0)[0] > 30.0
+    assert found.repose == "kept" and found.bending < Options().repose_bending
+    assert landmark_error(found.landmarks, g, 1000.0)[0] < 5.0
+    assert landmark_error(found.landmarks, plain.landmarks, 1000.0)[0] < 2.0
+    assert "repose" in found.stage_seconds
+    assert any("other rigid poses were fitted" in w for w in found.warnings)
+    assert found.summary()["repose"] == "kept"
+
+
+def test_the_other_poses_are_unlike_the_kept_one_and_each_other(template_5k):
+    """Every pose returned lies SAME_POSE or more from the kept one and from the others of its
+    side, best (closest to the scan) first; the scan's true pose is the best one found when the
+    kept pose is another, and the kept one's distance is measured on the same points."""
+    V, _, _ = template_5k
+    S = Similarity(1.1, rotation_about(np.array([0.3, -1.0, 0.5]), 2.2), np.array([0.2, 0.1, -0.3]))
+    X = S.apply(V)
+    nv, nx = normalizing_similarity(V), normalizing_similarity(X)
+    Vn, Xn = nv.apply(V), nx.apply(X)
+    truth = nx.compose(S).compose(nv.inverse())          # Vn -> Xn
+    kept = (truth.compose(END_TO_END), False)
+    opts = Options(side="auto")
+    kept_score, poses = other_poses(Xn, Vn, opts, np.random.default_rng(0), kept, 4)
+    assert 1 <= len(poses) <= 4
+    scores = [p[2] for p in poses]
+    assert scores == sorted(scores)
+    T, mirrored, score, sigma2 = poses[0]
+    assert not mirrored and sigma2 > 0 and score < 0.2 * kept_score     # the truth fits, kept not
+    assert np.mean(np.linalg.norm(T.apply(Vn) - truth.apply(Vn), axis=1)) < 0.005
+    for i, (Ti, mi, _, _) in enumerate(poses):
+        mine = [kept] if not mi else []
+        mine += [(Tj, mj) for Tj, mj, _, _ in poses[:i] if mj == mi]
+        for Tj, _ in mine:
+            assert np.mean(np.linalg.norm(Ti.apply(Vn) - Tj.apply(Vn), axis=1)) > SAME_POSE
+
+
+def test_repose_bending_is_checked():
+    with pytest.raises(ValueError, match="repose_bending"):
+        Options(repose_bending=0.0).validate()
+    assert Options.paper().repose_bending is None
