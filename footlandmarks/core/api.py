@@ -189,6 +189,7 @@ def predict_feet(template_vertices, template_landmarks, target_points, *, templa
 def _predict_feet(opts, template_vertices, template_landmarks, target_points, template_faces,
                   target_faces, method, progress, both) -> list:
     """predict_landmarks (both=False: one Result in the list) or predict_feet."""
+    t = time.perf_counter()
     split = method == "graph" and opts.split_two_feet
     try:
         r = _predict(template_vertices, template_landmarks, target_points, template_faces,
@@ -205,8 +206,18 @@ def _predict_feet(opts, template_vertices, template_landmarks, target_points, te
             raise several
         return feet
     if split and stretched(r.stretch, SPLIT_STRETCH):
-        return _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
-                                template_faces, target_faces, progress, whole=r, both=both) or [r]
+        feet = _one_of_two_feet(opts, template_vertices, template_landmarks, target_points,
+                                template_faces, target_faces, progress, whole=r, both=both)
+        if feet:
+            return feet
+        if opts.repose_bending is not None and r.repose == "" and r.bending > opts.repose_bending:
+            # not two feet: one foot, fitted in a wrong pose (turned end to end, stretched to
+            # the scan's length), whose other poses _register left for the split to try first
+            again = _predict(template_vertices, template_landmarks, target_points, template_faces,
+                             target_faces, opts, method, progress, {"split_two_feet": False},
+                             crop_rounds=2)
+            again.options, again.seconds = opts, time.perf_counter() - t
+            return [again]
     return [r]
 
 
@@ -432,7 +443,10 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             fit, refit, distortion = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts,
                                                          refit_rngs, report, timings)
     if (method == "graph" and not one_sided and opts.repose_bending is not None
-            and fit.bending > opts.repose_bending):
+            and fit.bending > opts.repose_bending
+            and not (opts.split_two_feet and stretched(stretch(fit.Vw, fit.Yd), SPLIT_STRETCH))):
+        # (a fit that stretched like one template over two feet is cut in two first: the other
+        # poses of touching feet cost 5 s for nothing; _predict_feet comes back if it was one)
         first_bending = fit.bending
         fit, start, repose = _repose(fit, start, first, Vn, Ln, F, up_template, opts, repose_rngs,
                                      rng_repose, report, timings)
@@ -678,14 +692,19 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
     every start refined and polished, both sides where the side is auto), and the pose whose
     fit's bending times its rigid distance to the scan is least is kept, if below REPOSE_GAIN
     times the first's. On feet plantarflexed about 40 degrees (the leg raked back in line with
-    the foot) the likeliest CPD start is the pose turned end to end, bending 0.13, while the
-    right one bends 0.08-0.12; the rigid distance keeps a fit that bends much because the scan
-    is odd (a leg cropped off at a tilt: the other side bent as much, 30 % farther from the
-    scan). Returns (fit, its pose, "kept" where another pose's fit won, else "dropped").
-    start: the fit's pose; first: the rigid stage's on the scan as given, before an ankle
-    cut's rounds (a wrong pose shows cuts that are not there), which the other poses start
-    from. rngs: the streams the first fit started with, copied for each pose's fit so that
-    each draws the same subsets."""
+    the foot) the likeliest CPD start is the pose turned end to end, bending 0.13-0.17, while
+    the right one bends 0.08-0.12; the rigid distance keeps a fit that bends much because the
+    scan is odd (a leg cropped off at a tilt: the other side bent as much, 30 % farther from
+    the scan). Returns (fit, its pose, "kept" where another pose's fit won, else "dropped").
+
+    start: the fit's pose; first: the rigid stage's on the scan as given, before an ankle cut's
+    rounds (a wrong pose shows cuts that are not there), from which the other poses are fitted.
+    A fit below a cut bends more than one of the whole scan, so where start has a cut its pose
+    is fitted on the whole scan too and judged by that fit; if it wins, the fit below the cut
+    stays the result (on one foot the whole-scan fit of the same pose was 7.8 mm off against
+    5.0; judged below the cut, a wrong pose bending less won on another, 57 mm). rngs: the
+    streams the first fit started with, copied for each pose's fit so that each draws the same
+    subsets."""
     t = time.perf_counter()
     report(0.95, "fitting other poses")
     kept_score, others = other_poses(first.Xn, Vn, opts, rng, (start.T, start.mirrored),
@@ -695,21 +714,18 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
                      margin=first.margin if mirrored == first.mirrored else 0.0)
              for T, mirrored, score, sigma2 in others]
     if start.cut is not None:
-        # the fit's own pose on the scan as given as well: a cut its rounds found (or its cap
-        # left out) changes what the fit bends, so every pose is judged on the same scan (foot
-        # 7 of seed 123 as a mesh: its right pose below a cut bent 0.127, the other side's
-        # uncut 0.114, the right pose uncut 0.10-0.11)
         tries.insert(0, replace(first, T=start.T, mirrored=start.mirrored, sigma2=start.sigma2,
                                 pose_score=kept_score, margin=start.margin))
-    limit = REPOSE_GAIN * fit.bending * kept_score
-    best, best_start, best_cost = fit, start, float("inf")
+    best, best_start, best_cost = fit, start, REPOSE_GAIN * fit.bending * kept_score
     for i, s in enumerate(tries):
         f = _deformation(s, Vn, Ln, F, up, opts, "graph", False, None,
                          [copy.deepcopy(r) for r in rngs],
                          lambda fr, st, i=i: report(0.95, f"pose {i + 2} of {len(tries) + 1}: {st}"),
                          {})
         cost = f.bending * s.pose_score
-        if cost < min(limit, best_cost):
+        if i == 0 and start.cut is not None:
+            best_cost = REPOSE_GAIN * cost          # the fit's own pose, judged on the whole scan
+        elif cost < best_cost:
             best, best_start, best_cost = f, s, cost
     timings["repose"] = time.perf_counter() - t
     return best, best_start, "kept" if best is not fit else "dropped"

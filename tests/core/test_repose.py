@@ -79,3 +79,23 @@ def test_repose_bending_is_checked():
     with pytest.raises(ValueError, match="repose_bending"):
         Options(repose_bending=0.0).validate()
     assert Options.paper().repose_bending is None
+
+
+def test_two_touching_feet_are_cut_in_two_without_trying_other_poses(standard_dir, template_5k,
+                                                                       monkeypatch):
+    """One template over two touching feet bends far more than a foot's fit (0.4-0.5), but the
+    cure is the cut between them, not another pose: the other poses' five seconds are spent
+    only where the cut finds no two feet."""
+    from footlandmarks.scan_defects import add_other_foot
+    V, F, lm = template_5k
+    mesh, truth = load_case(standard_dir, "case_000")
+    other, other_truth = load_case(standard_dir, "case_001")
+    g = {k: np.asarray(v) for k, v in truth["landmarks"].items()}
+    og = {k: np.asarray(v) for k, v in other_truth["landmarks"].items()}
+    X = add_other_foot(mesh.vertices, g, other.vertices, og, lm, 0.0)
+    calls = []
+    real = api._repose
+    monkeypatch.setattr(api, "_repose", lambda *a, **k: calls.append(a[0].bending) or real(*a, **k))
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    assert r.feet_in_scan == 2 and r.repose == "" and calls == []
+    assert landmark_error(r.landmarks, g, 1000.0)[0] < 6.0
