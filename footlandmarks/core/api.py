@@ -210,7 +210,7 @@ def _predict_feet(opts, template_vertices, template_landmarks, target_points, te
                                 template_faces, target_faces, progress, whole=r, both=both)
         if feet:
             return feet
-        if opts.repose_bending is not None and r.repose == "" and r.bending > opts.repose_bending:
+        if r.repose == "deferred":
             # not two feet: one foot, fitted in a wrong pose (turned end to end, stretched to
             # the scan's length), whose other poses _register left for the split to try first
             again = _predict(template_vertices, template_landmarks, target_points, template_faces,
@@ -218,6 +218,8 @@ def _predict_feet(opts, template_vertices, template_landmarks, target_points, te
                              crop_rounds=2)
             again.options, again.seconds = opts, time.perf_counter() - t
             return [again]
+    if r.repose == "deferred":             # the split was off or not tried (not the graph)
+        r.repose = ""
     return [r]
 
 
@@ -442,11 +444,16 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         if method == "graph" and not one_sided and opts.refit_distorted and opts.max_distortion is not None:
             fit, refit, distortion = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts,
                                                          refit_rngs, report, timings)
-    if (method == "graph" and not one_sided and opts.repose_bending is not None
-            and fit.bending > opts.repose_bending
-            and not (opts.split_two_feet and stretched(stretch(fit.Vw, fit.Yd), SPLIT_STRETCH))):
-        # (a fit that stretched like one template over two feet is cut in two first: the other
-        # poses of touching feet cost 5 s for nothing; _predict_feet comes back if it was one)
+    # bent much and fitting poorly in its rigid pose too: the signs of a wrong pose (a foot whose
+    # fit bends much in the right pose, a tilted leg's stump, fits closely)
+    wrong_pose = (method == "graph" and not one_sided and opts.repose_bending is not None
+                  and fit.bending > opts.repose_bending and start.pose_score > MISPOSED)
+    if wrong_pose and opts.split_two_feet and stretched(stretch(fit.Vw, fit.Yd), SPLIT_STRETCH):
+        # stretched like one template over two feet: cut in two first (the other poses of
+        # touching feet cost 5 s for nothing); _predict_feet comes back with split_two_feet
+        # off if the cut finds one foot
+        repose = "deferred"
+    elif wrong_pose:
         first_bending = fit.bending
         fit, start, repose = _repose(fit, start, first, Vn, Ln, F, up_template, opts, repose_rngs,
                                      rng_repose, report, timings)

@@ -8,6 +8,7 @@ import footlandmarks.core.api as api
 from footlandmarks.core import Options, predict_landmarks
 from footlandmarks.core.geometry import Similarity, normalizing_similarity, rotation_about
 from footlandmarks.core.landmarks import landmark_error
+from footlandmarks.core.rigid import symmetric_fit_score
 from footlandmarks.core.rigid_stage import SAME_POSE, other_poses
 from tests.conftest import load_case
 
@@ -22,8 +23,8 @@ def end_to_end_first(monkeypatch):
     def wrong(Xn, Vn, opts, method, rng, polish=None, poses=None, even=None):
         T, mirrored, margin, sigma2 = real(Xn, Vn, opts, method, rng, polish, poses, even)
         T = T.compose(END_TO_END)
-        if poses is not None:
-            poses[mirrored] = (T, poses[mirrored][1])
+        if poses is not None:                       # and its distance to the scan with it
+            poses[mirrored] = (T, symmetric_fit_score(T.apply(Vn[::3]), Xn))
         return T, mirrored, margin, sigma2
     monkeypatch.setattr(api, "rigid_stage", wrong)
 
@@ -73,6 +74,20 @@ def test_the_other_poses_are_unlike_the_kept_one_and_each_other(template_5k):
         mine += [(Tj, mj) for Tj, mj, _, _ in poses[:i] if mj == mi]
         for Tj, _ in mine:
             assert np.mean(np.linalg.norm(Ti.apply(Vn) - Tj.apply(Vn), axis=1)) > SAME_POSE
+
+
+def test_a_fit_that_bends_but_fits_closely_is_not_fitted_again(standard_dir, template_5k,
+                                                              monkeypatch):
+    """Bending past repose_bending alone does not start the other poses (a template unlike the
+    scan bends more everywhere): the rigid pose must fit poorly too (ankle_cut.MISPOSED)."""
+    V, F, lm = template_5k
+    mesh, _ = load_case(standard_dir, "case_001")
+    calls = []
+    real = api._repose
+    monkeypatch.setattr(api, "_repose", lambda *a, **k: calls.append(1) or real(*a, **k))
+    r = predict_landmarks(V, lm, mesh.vertices, template_faces=F, target_faces=mesh.faces,
+                          repose_bending=0.01)
+    assert r.bending > 0.01 and r.repose == "" and calls == []
 
 
 def test_repose_bending_is_checked():
