@@ -42,7 +42,7 @@ from .options import Options
 from .partial import flatness, looks_one_sided
 from .pose_pick import one_sided_stage, pick_by_bending
 from .rigid import Affine, cpd_affine, icp_affine_symmetric
-from .rigid_stage import other_poses, polish_index, rigid_stage, working_frame
+from .rigid_stage import other_poses, polish_index, pose_distance, rigid_stage, working_frame
 from .scan_density import even_density, kept_index
 from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
                            left_out, lid_kept, lid_warning, mask_of, on_whole, refuse_several_feet,
@@ -58,6 +58,10 @@ REFIT_STIFF = 2                       # a distortion refit's stiff stages: this 
 REPOSE_POSES = 3                      # a fit bending past Options.repose_bending: the other rigid
                                       # poses fitted (feet 7 and 8 of seed 123, clouds: the right
                                       # pose 1st-2nd of the others by its polished distance)
+REPOSE_DISTANCE = 0.02                # ... and only where the whole template in the fit's rigid pose
+                                      # lies farther from the scan than this (rigid_stage.pose_distance;
+                                      # whole feet's poses up to 0.0198, the wrong ones 0.023-0.027):
+                                      # a template unlike the scan bends more everywhere
 REPOSE_GAIN = 0.95                    # ... and one of them is kept where its bending times its
                                       # rigid distance to the scan is below this share of the
                                       # first's (the 14 such fits of feet 7 and 8: 0.53-0.93;
@@ -444,10 +448,12 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         if method == "graph" and not one_sided and opts.refit_distorted and opts.max_distortion is not None:
             fit, refit, distortion = _refit_if_distorted(fit, start, Vn, Ln, F, up_template, opts,
                                                          refit_rngs, report, timings)
-    # bent much and fitting poorly in its rigid pose too: the signs of a wrong pose (a foot whose
-    # fit bends much in the right pose, a tilted leg's stump, fits closely)
+    # bent much, and the whole template far from the scan in its rigid pose: the signs of a
+    # wrong pose (a foot whose fit bends much in the right pose, a tilted leg's stump, lies close)
     wrong_pose = (method == "graph" and not one_sided and opts.repose_bending is not None
-                  and fit.bending > opts.repose_bending and start.pose_score > MISPOSED)
+                  and fit.bending > opts.repose_bending
+                  and pose_distance(first.Xn, Vn, start.T, start.mirrored, first.polish)
+                  > REPOSE_DISTANCE)
     if wrong_pose and opts.split_two_feet and stretched(stretch(fit.Vw, fit.Yd), SPLIT_STRETCH):
         # stretched like one template over two feet: cut in two first (the other poses of
         # touching feet cost 5 s for nothing); _predict_feet comes back with split_two_feet

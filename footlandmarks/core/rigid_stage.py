@@ -143,6 +143,15 @@ def other_poses(Xn, Vn, opts: Options, rng, kept: tuple, n: int, polish=None, ev
     return kept_score, found[:n]
 
 
+def pose_distance(Xn, Vn, T: Similarity, mirrored: bool, polish=None) -> float:
+    """The trimmed symmetric distance to the scan of the whole template (a fixed spread of 1500
+    or so of its points) in the pose T, mirrored or not: how the rigid stage's own pose score
+    reads, on the whole template even where a cut's rounds fitted a part of it."""
+    Vs = Vn @ MIRROR.T if mirrored else Vn
+    return symmetric_fit_score(T.apply(Vs[::max(1, len(Vs) // 1500)]), Xn,
+                               X_rev=None if polish is None else Xn[polish])
+
+
 def side_hypotheses(opts: Options) -> tuple:
     """The mirrored? hypotheses to fit: one when the side is given, both for "auto"."""
     return {"same": (False,), "mirrored": (True,), "auto": (False, True)}[opts.side]
