@@ -77,7 +77,7 @@ def test_the_other_poses_are_unlike_the_kept_one_and_each_other(template_5k):
 
 
 def test_a_fit_that_bends_but_fits_closely_is_not_fitted_again(standard_dir, template_5k,
-                                                              monkeypatch):
+                                                               monkeypatch):
     """Bending past repose_bending alone does not start the other poses (a template unlike the
     scan bends more everywhere): the rigid pose must fit poorly too (api.REPOSE_DISTANCE)."""
     V, F, lm = template_5k
