@@ -14,7 +14,8 @@ only footlandmarks:
     PYTHONPATH=. /path/to/generator-venv/bin/python tools/same_feet.py make --out /tmp/feet --feet 30 --seed 123
     .venv/bin/python tools/same_feet.py score /tmp/feet --forms mesh,cloud [--set cpd_sampling=uniform]
 
-Seeds 123 (30 feet) and 456 (40) gave docs/method-notes.md's "The affine CPD's scan points"
+`--plantarflexed` makes feet pointed down hard (seeds 777 and 778, 16 feet each, in
+docs/benchmarks.md, "A foot pointed down hard"). Seeds 123 (30 feet) and 456 (40) gave docs/method-notes.md's "The affine CPD's scan points"
 (clouds 3.14 / 3.00 mm against meshes 2.90 / 2.54 before `cpd_sampling`); with seed 123, feet 7
 and 8 (strongly plantarflexed) fail as clouds (45 mm; 6-8 mm as meshes with their faces).
 """
@@ -35,7 +36,10 @@ from footlandmarks.batch import BatchError, shared_dir  # noqa: E402  (../shared
 FORMS = ("mesh", "bare", "cloud", "full")
 
 
-def make(out: str, feet: int, seed: int) -> None:
+PLANTARFLEXED = (1.7, 2.5)            # --plantarflexed: FIND's second pose code drawn from this (sd)
+
+
+def make(out: str, feet: int, seed: int, plantarflexed: bool = False) -> None:
     sys.path.insert(0, os.path.join(shared_dir(), "footbench"))
     import make_footbench as mf
     os.makedirs(out, exist_ok=True)
@@ -46,6 +50,8 @@ def make(out: str, feet: int, seed: int) -> None:
         # the draws in make_case's order, so a foot is one footbench could have made
         shape = np.clip(rng.normal(0, 1.5, 3), -3, 3)
         pose = np.clip(rng.normal(0, 1.0, 3), -2.5, 2.5)
+        if plantarflexed:                 # the leg raked back 35-45 degrees (docs/benchmarks.md)
+            pose[1] = rng.uniform(*PLANTARFLEXED)
         V = field.displace(V0.astype(np.float32), shape, pose).astype(np.float64)
         L = float(rng.uniform(0.9, 1.1))
         S = np.diag([L, L * rng.uniform(0.93, 1.07), L * rng.uniform(0.92, 1.08)])
@@ -113,6 +119,9 @@ def main(argv=None) -> int:
     m.add_argument("--out", required=True)
     m.add_argument("--feet", type=int, default=30)
     m.add_argument("--seed", type=int, default=123)
+    m.add_argument("--plantarflexed", action="store_true",
+                   help=f"FIND's second pose code from {PLANTARFLEXED[0]}-{PLANTARFLEXED[1]} sd "
+                        "(feet pointed down hard, their leg raked back)")
     s = sub.add_parser("score", help="register each foot in each form")
     s.add_argument("folder")
     s.add_argument("--forms", default="mesh,bare,cloud")
@@ -121,7 +130,7 @@ def main(argv=None) -> int:
     s.add_argument("--skip", default="", help="feet to leave out, e.g. 7,8")
     a = ap.parse_args(argv)
     if a.cmd == "make":
-        make(a.out, a.feet, a.seed)
+        make(a.out, a.feet, a.seed, a.plantarflexed)
         return 0
     forms = a.forms.split(",")
     bad = [f for f in forms if f not in FORMS]
