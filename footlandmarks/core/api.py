@@ -493,9 +493,9 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                          seems_one_sided)
     if repose == "kept":
         warnings.insert(0, f"the first pose's fit bent the template far more than fits of feet do "
-                           f"(bending {first_bending:.2f}); other rigid poses were fitted and the "
-                           f"least bent kept ({bending:.2f}): a foot pointed down, its leg raked "
-                           "back? Check the pose")
+                           f"(bending {first_bending:.2f}) in a pose far from the scan; other rigid "
+                           f"poses were fitted and one bending it less kept ({bending:.2f}): a foot "
+                           "pointed down, its leg raked back? Check the pose")
     if floor_share:
         warnings.insert(0, floor_warning(floor_share))
     if lid_share:

@@ -115,10 +115,11 @@ class Options:
                                       # (no affine stage, twice the stiff iterations), keeping the
                                       # fit of lower energy (whole feet: only where warned)
     repose_bending: float | None = 0.1  # a whole foot's fit bending more than this (Result.bending;
-                                      # the standard suite's fits up to 0.093) is fitted again from
-                                      # the rigid stage's next best poses (REPOSE_POSES), and the
-                                      # least bent fit kept: feet plantarflexed 40 degrees, turned
-                                      # end to end, 45 -> 4-6 mm (docs/method-notes.md); None = never
+                                      # the standard suite's fits up to 0.093) in a rigid pose far
+                                      # from the scan (api.REPOSE_DISTANCE) is fitted again from the
+                                      # rigid stage's next three poses, and one bending less (times
+                                      # its distance) kept: feet plantarflexed 35-45 degrees, turned
+                                      # end to end, 40-85 -> 4-8 mm (docs/method-notes.md); None = never
     pick_by_bending: bool = True      # one-sided scans: the graph is fitted from each of the
                                       # best rigid poses, and the least bent fit kept (ours)
     rim_band: float | None = 0.3      # one-sided scans, with pick_by_bending: after the stiff
