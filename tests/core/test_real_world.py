@@ -399,7 +399,10 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
     assert err < 5.0 and r.side == "same"
     assert any(w.startswith(CUT_WARNING) for w in r.warnings)
     assert r.deformed_vertices.shape == V.shape and np.array_equal(X, X0)
-    plain = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, match_cut=False)
+    # without the other poses too (Options.repose_bending): at 10 cm those alone find case_009's
+    # pose again (2.7 mm), at 8 cm case_000's not (37 mm)
+    plain = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX, match_cut=False,
+                              repose_bending=None)
     assert not any(w.startswith(CUT_WARNING) for w in plain.warnings)
     assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 5.0
 
