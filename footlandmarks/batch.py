@@ -242,9 +242,16 @@ FIND_NAMES = ["big_toe_tip", "toe2_tip", "toe3_tip", "toe4_tip", "toe5_tip", "he
               "lateral_extreme", "medial_extreme", "lower_heel", "arch1", "arch2", "arch3"]
 
 
-def shared_dir() -> str:
+def shared_root() -> str:
+    """Where the shared data is looked for: FOOTLANDMARKS_SHARED, else ../shared beside the
+    checkout; not checked (a command's defaults are shown by --help whether it is there or not)."""
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    d = os.environ.get("FOOTLANDMARKS_SHARED", os.path.join(os.path.dirname(here), "shared"))
+    return os.environ.get("FOOTLANDMARKS_SHARED", os.path.join(os.path.dirname(here), "shared"))
+
+
+def shared_dir() -> str:
+    """shared_root(), which must exist."""
+    d = shared_root()
     if not os.path.isdir(d):
         raise BatchError(f"shared sample data not found at {d}; set FOOTLANDMARKS_SHARED")
     return d

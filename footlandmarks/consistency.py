@@ -56,8 +56,8 @@ def left_right_consistency(template_V, template_F, template_lm, left, right, opt
 
 
 def _default_paths():
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    sh = os.environ.get("FOOTLANDMARKS_SHARED", os.path.join(os.path.dirname(here), "shared"))
+    from .batch import shared_root
+    sh = shared_root()
     return (os.path.join(sh, "data", "scans", "dupontgu_left_foot.stl"),
             os.path.join(sh, "data", "scans", "dupontgu_right_foot.stl"),
             os.path.join(sh, "data", "find_template"))

@@ -133,9 +133,8 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", help="write the definition figure (PNG) here")
     a = ap.parse_args(argv)
     if a.figure:
-        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        std = os.path.join(os.environ.get("FOOTLANDMARKS_SHARED", os.path.join(os.path.dirname(here), "shared")),
-                           "footbench", "standard", "source")
+        from .batch import shared_root
+        std = os.path.join(shared_root(), "footbench", "standard", "source")
         draw_figure(a.figure, os.path.join(std, "template_5k.ply"), os.path.join(std, "template_landmarks.json"))
         print(f"wrote {a.figure}")
     if a.suite:

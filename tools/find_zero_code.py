@@ -21,8 +21,12 @@ import sys
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-FOOTBENCH = os.path.join(HERE, "..", "..", "shared", "footbench")
 sys.path.insert(0, os.path.join(HERE, ".."))
+from footlandmarks.batch import shared_root  # noqa: E402  (../shared, or FOOTLANDMARKS_SHARED)
+
+FOOTBENCH = os.path.join(shared_root(), "footbench")
+if not os.path.isdir(FOOTBENCH):
+    sys.exit(f"footbench not found at {FOOTBENCH}; set FOOTLANDMARKS_SHARED")
 sys.path.insert(0, FOOTBENCH)
 
 import make_footbench as mf  # noqa: E402

@@ -25,7 +25,10 @@ import sys
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DEFAULT_SUITE = os.path.join(HERE, "..", "..", "shared", "footbench", "standard")
+# footlandmarks.batch.shared_root's lookup, not imported: a worker imports footlandmarks from the
+# checkout it times, and an import here first would have it time this one
+DEFAULT_SUITE = os.path.join(os.environ.get("FOOTLANDMARKS_SHARED", os.path.join(HERE, "..", "..", "shared")),
+                             "footbench", "standard")
 
 
 def worker(checkout: str, suite: str, resolution: str, n_cases: int, settings: list) -> None:
