@@ -222,7 +222,7 @@ def _predict_feet(opts, template_vertices, template_landmarks, target_points, te
                              crop_rounds=2)
             again.options, again.seconds = opts, time.perf_counter() - t
             return [again]
-    if r.repose == "deferred":             # the split was off or not tried (not the graph)
+    if r.repose == "deferred":             # only set where the split runs: never shown as such
         r.repose = ""
     return [r]
 
@@ -726,19 +726,21 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
     tries = [replace(first, T=T, mirrored=mirrored, pose_score=score, sigma2=sigma2,
                      margin=first.margin if mirrored == first.mirrored else 0.0)
              for T, mirrored, score, sigma2 in others]
-    if start.cut is not None:
-        tries.insert(0, replace(first, T=start.T, mirrored=start.mirrored, sigma2=start.sigma2,
-                                pose_score=kept_score, margin=start.margin))
-    best, best_start, best_cost = fit, start, REPOSE_GAIN * fit.bending * kept_score
-    for i, s in enumerate(tries):
-        f = _deformation(s, Vn, Ln, F, up, opts, "graph", False, None,
-                         [copy.deepcopy(r) for r in rngs],
-                         lambda fr, st, i=i: report(0.95, f"pose {i + 2} of {len(tries) + 1}: {st}"),
-                         {})
+    n = len(tries) + 1 + (start.cut is not None)
+
+    def fitted(s, i):
+        return _deformation(s, Vn, Ln, F, up, opts, "graph", False, None,
+                            [copy.deepcopy(r) for r in rngs],
+                            lambda fr, st: report(0.95, f"pose {i} of {n}: {st}"), {})
+    judged = fit
+    if start.cut is not None:                # the fit's own pose, judged on the whole scan
+        judged = fitted(replace(first, T=start.T, mirrored=start.mirrored, sigma2=start.sigma2,
+                                pose_score=kept_score, margin=start.margin), 2)
+    best, best_start, best_cost = fit, start, REPOSE_GAIN * judged.bending * kept_score
+    for i, s in enumerate(tries, start=n - len(tries) + 1):
+        f = fitted(s, i)
         cost = f.bending * s.pose_score
-        if i == 0 and start.cut is not None:
-            best_cost = REPOSE_GAIN * cost          # the fit's own pose, judged on the whole scan
-        elif cost < best_cost:
+        if cost < best_cost:
             best, best_start, best_cost = f, s, cost
     timings["repose"] = time.perf_counter() - t
     return best, best_start, "kept" if best is not fit else "dropped"

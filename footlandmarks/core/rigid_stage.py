@@ -111,7 +111,7 @@ def other_poses(Xn, Vn, opts: Options, rng, kept: tuple, n: int, polish=None, ev
     For a fit that bent the template far more than feet bend (api._repose): on strongly
     plantarflexed feet (the leg raked back 45 degrees) CPD's likelihood on 200 points ranks a
     pose turned end to end first, while the right pose, polished, fits the scan closer
-    (docs/method-notes.md, "A pose the graph bends less")."""
+    (docs/method-notes.md, "A whole foot's wrong pose, found again by the graph")."""
     tree_x = cKDTree(Xn)
     Xr = Xn if polish is None else Xn[polish]
     Xc = Xn if even is None else Xn[even]
@@ -137,9 +137,7 @@ def other_poses(Xn, Vn, opts: Options, rng, kept: tuple, n: int, polish=None, ev
                 found.append((T, mirrored, score, sigma2))
     found.sort(key=lambda p: p[2])
     if kept_score is None:                  # kept on a side the options no longer allow
-        Vk = Vn @ MIRROR.T if kept[1] else Vn
-        kept_score = symmetric_fit_score(kept[0].apply(Vk[even_subsample(Vk, 1500, rng)]), Xn,
-                                         tree_x=tree_x, X_rev=Xr)
+        kept_score = pose_distance(Xn, Vn, *kept, polish)
     return kept_score, found[:n]
 
 
