@@ -66,6 +66,11 @@ REPOSE_GAIN = 0.95                    # ... and one of them is kept where its be
                                       # rigid distance to the scan is below this share of the
                                       # first's (the 14 such fits of feet 7 and 8: 0.53-0.93;
                                       # a leg cropped at a tilt, right already: 1.28)
+REPOSE_CLOSER = 1.15                  # ... of the poses no farther from the scan than this times
+                                      # the fit's own rigid distance (the 8 kept of 156 generated
+                                      # fits: 0.74-1.07; a template of another foot, 9 of 12 scans
+                                      # past both gates, the nearest 1.02-1.23, none kept: their
+                                      # fits cost 2.5-3.7 s a scan for nothing)
 
 
 @dataclass
@@ -702,7 +707,8 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
             rngs, rng, report, timings) -> tuple:
     """A whole foot's fit that bent the template more than Options.repose_bending: the graph is
     fitted again from the rigid stage's REPOSE_POSES next best poses (rigid_stage.other_poses:
-    every start refined and polished, both sides where the side is auto), and the pose whose
+    every start refined and polished, both sides where the side is auto) that lie within
+    REPOSE_CLOSER of the fit's own rigid distance to the scan, and the pose whose
     fit's bending times its rigid distance to the scan is least is kept, if below REPOSE_GAIN
     times the first's. On feet plantarflexed about 40 degrees (the leg raked back in line with
     the foot) the likeliest CPD start is the pose turned end to end, bending 0.13-0.17, while
@@ -722,6 +728,11 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
     report(0.95, "fitting other poses")
     kept_score, others = other_poses(first.Xn, Vn, opts, rng, (start.T, start.mirrored),
                                      REPOSE_POSES, first.polish, first.even)
+    # a pose well farther from the scan than the fit's own has not won: its fit is not made
+    others = [o for o in others if o[2] <= REPOSE_CLOSER * kept_score]
+    if not others:
+        timings["repose"] = time.perf_counter() - t
+        return fit, start, "dropped"
     # the other side's pose was not the side vote's: no side margin if it wins
     tries = [replace(first, T=T, mirrored=mirrored, pose_score=score, sigma2=sigma2,
                      margin=first.margin if mirrored == first.mirrored else 0.0)

@@ -114,3 +114,31 @@ def test_two_touching_feet_are_cut_in_two_without_trying_other_poses(standard_di
     r = predict_landmarks(V, lm, X, template_faces=F)
     assert r.feet_in_scan == 2 and r.repose == "" and calls == []
     assert landmark_error(r.landmarks, g, 1000.0)[0] < 6.0
+
+
+def test_poses_far_farther_from_the_scan_than_the_fits_own_are_not_fitted(standard_dir, template_5k,
+                                                                         monkeypatch):
+    """The other poses' graph fits (a second or more each) are made only for poses within
+    api.REPOSE_CLOSER of the fit's own rigid distance: a template of another foot than the
+    scan's bends past the gate on most scans and fits poorly in every pose, and no pose much
+    farther than the first has won. Here the true pose (which wins when fitted, the first test)
+    is made to look farther than that, so the end-to-end fit stays, with no further fit."""
+    V, F, lm = template_5k
+    mesh, _ = load_case(standard_dir, "case_001")
+    end_to_end_first(monkeypatch)
+    real_others, real_deformation, real_repose = api.other_poses, api._deformation, api._repose
+    seen, fits, inside = [], [], []
+
+    def far(*a, **k):
+        kept_score, poses = real_others(*a, **k)
+        seen.append((kept_score, [p[2] for p in poses]))
+        return min(p[2] for p in poses) / (1.01 * api.REPOSE_CLOSER), poses
+    monkeypatch.setattr(api, "other_poses", far)
+    monkeypatch.setattr(api, "_deformation",
+                        lambda *a, **k: (inside and fits.append(1)) or real_deformation(*a, **k))
+    monkeypatch.setattr(api, "_repose",
+                        lambda *a, **k: inside.append(1) or real_repose(*a, **k))
+    r = predict_landmarks(V, lm, mesh.vertices, template_faces=F, target_faces=mesh.faces,
+                          match_cut=False, crop_leg=False)
+    assert len(seen) == 1 and min(seen[0][1]) < seen[0][0]      # the truth did fit closer
+    assert r.repose == "dropped" and fits == [] and r.bending > Options().repose_bending
