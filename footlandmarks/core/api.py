@@ -728,11 +728,9 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
     report(0.95, "fitting other poses")
     kept_score, others = other_poses(first.Xn, Vn, opts, rng, (start.T, start.mirrored),
                                      REPOSE_POSES, first.polish, first.even)
-    # a pose well farther from the scan than the fit's own has not won: its fit is not made
+    # a pose well farther from the scan than the fit's own has not won: its fit is not made (nor,
+    # with none left, the fit's own pose on the whole scan below)
     others = [o for o in others if o[2] <= REPOSE_CLOSER * kept_score]
-    if not others:
-        timings["repose"] = time.perf_counter() - t
-        return fit, start, "dropped"
     # the other side's pose was not the side vote's: no side margin if it wins
     tries = [replace(first, T=T, mirrored=mirrored, pose_score=score, sigma2=sigma2,
                      margin=first.margin if mirrored == first.mirrored else 0.0)
@@ -744,7 +742,7 @@ def _repose(fit: _Deformation, start: _ScanPose, first: _ScanPose, Vn, Ln, F, up
                             [copy.deepcopy(r) for r in rngs],
                             lambda fr, st: report(0.95, f"pose {i} of {n}: {st}"), {})
     judged = fit
-    if start.cut is not None:                # the fit's own pose, judged on the whole scan
+    if start.cut is not None and tries:      # the fit's own pose, judged on the whole scan
         judged = fitted(replace(first, T=start.T, mirrored=start.mirrored, sigma2=start.sigma2,
                                 pose_score=kept_score, margin=start.margin), 2)
     best, best_start, best_cost = fit, start, REPOSE_GAIN * judged.bending * kept_score
