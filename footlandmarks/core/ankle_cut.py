@@ -46,6 +46,10 @@ MISPOSED = 0.022         # a rigid fit this far from the scan (trimmed symmetric
                          # cut is tried again from the template's lowest part, ...
 LOW_PART = 0.3           # ... its vertices up to this height above its sole (~8 cm)
 CUT_WARNING = "the scan is cut lower at the ankle than the template"
+LID_FLAT = 0.995         # a template whose top is a lid this flat (the median |cos| of its normals to
+                         # its plane) was cut there: scanners' lids, generated or real, 1.0; FIND's
+                         # own closed, rounded ankle 0.984-0.987, WIAMan's open rim 0.87
+LID_MIN_SHARE = 0.01     # ... and holds this share of its vertices (real scans' 5.6 %, FIND's 1.9 %)
 
 
 @dataclass
@@ -146,6 +150,24 @@ def _cap_on_plane(Xw, N, n, c):
         c = float(np.median(P @ n))
     cap = (np.abs(Xw @ n - c) < CAP_PLANE) & (np.abs(N @ n) > CAP_FACING)
     return cap if cap.sum() >= CAP_MIN_POINTS else None
+
+
+def template_lid(V, F, names, L) -> np.ndarray | None:
+    """The template's own flat lid at its top, or None: a scan annotated as a template keeps
+    its scanner's cut (the shared in-store scans: 10 cm above the floor, capped), and a scan
+    with more ankle than that has nothing there for the lid to match, while its ankle above
+    the cut pulls the lid and the rim up (the api crops the scan at the lid instead and leaves
+    the lid out of the data terms). V, L: the template and its landmarks (any frame; up is
+    their foot frame's); F: its faces, or None (normals then estimated)."""
+    if not all(n in names for n in FRAME_NEEDS):
+        return None
+    up = foot_frame(dict(zip(names, L)), V).up
+    N = vertex_normals(V, F) if F is not None else point_cloud_normals(V)
+    h = V @ up
+    lid = _cap(V, N, up, h, float(np.percentile(h, TOP_PERCENTILE)))
+    if lid is None or lid.mean() < LID_MIN_SHARE or _flatness(V, N, lid) <= LID_FLAT:
+        return None
+    return lid
 
 
 def low_part(V, names, L) -> np.ndarray:

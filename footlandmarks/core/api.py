@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import validate
-from .ankle_cut import MISPOSED, cut_warning, find_cut, low_part
+from .ankle_cut import MISPOSED, cut_warning, find_cut, low_part, template_lid
 from .baselines import cpd_nonrigid
 from .blas_threads import one_blas_thread
 from .correspondences import TargetSurface
@@ -44,9 +44,9 @@ from .pose_pick import one_sided_stage, pick_by_bending
 from .rigid import Affine, cpd_affine, icp_affine_symmetric
 from .rigid_stage import other_poses, polish_index, pose_distance, rigid_stage, working_frame
 from .scan_density import even_density, kept_index
-from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, above_template, floor_kept, floor_warning,
-                           left_out, lid_kept, lid_warning, mask_of, on_whole, refuse_several_feet,
-                           thinned, two_parts, welded, worth_cropping)
+from .scan_cleanup import (CROP_MARGIN, CROP_WARNING, LID_CROP_MARGIN, above_template, floor_kept,
+                           floor_warning, left_out, lid_kept, lid_warning, mask_of, on_whole,
+                           refuse_several_feet, thinned, two_parts, welded, worth_cropping)
 from .two_feet import SPLIT_STRETCH, one_foot_of_two, stretched
 from .winding import outward_inputs
 
@@ -330,6 +330,9 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     nt, nx = normalizing_similarity(V), normalizing_similarity(X)
     Vn, Ln, Xn = nt.apply(V), nt.apply(L), nx.apply(X)
     up_template = template_up(opts, names, Ln, Vn)     # for a scan open below (core.open_edge)
+    # a template cut and capped at its ankle (a scan annotated as one): a scan with more ankle is
+    # cropped at the lid, and the restart leaves the lid out of the fit
+    lid = template_lid(Vn, F, names, Ln) if method == "graph" and opts.template_lid else None
 
     t_rigid = time.perf_counter()          # "rigid": the pose, with a leg's search and the cut rounds
     report(0.0, "rigid alignment")
@@ -365,7 +368,10 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     pose_score = poses[mirrored][1] if not one_sided and poses.get(mirrored) else float("nan")
     M, Vw, Lw, Fw, Xw = working_frame(Vn, Ln, F, Xn, T, mirrored)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
-        above = above_template(Vw, names, Lw, Xw)
+        # at the lid only from the pose of a restart or a first pose with little more ankle: a pose
+        # the scan's extra ankle pitched would crop the heel's top off with it
+        at_lid = lid is not None and scan_total is not None
+        above = above_template(Vw, names, Lw, Xw, LID_CROP_MARGIN if at_lid else CROP_MARGIN)
         too_small = T.s <= scale_limits(opts, False)[0] * 1.01
         if ((above is not None or too_small) and scan_total is None and not seems_one_sided
                 and set(FRAME_NEEDS) <= set(names)):
@@ -382,6 +388,9 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                                     lambda A, B: rigid_stage(A, B, opts, method, rng, polish)[:2], rng)
             if worth_cropping(legged):
                 above = legged
+        if above is None and lid is not None and not at_lid:
+            above = above_template(Vw, names, Lw, Xw, LID_CROP_MARGIN)
+            at_lid = above is not None
         r = None
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
@@ -406,7 +415,10 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                 left = 1.0 - keep.sum() / total
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "
                                      f"length ({100 * left:.0f}% of the scan: a leg the template "
-                                     "lacks?) and was left out")
+                                     "lacks?) and was left out" if not at_lid else
+                                  f"{CROP_WARNING}, the flat lid of its cut at the ankle "
+                                  f"({100 * left:.0f}% of the scan: more ankle than the template "
+                                  "has) and was left out, and the lid was not fitted")
             if floor_share:                # the restart saw the scan without its floor already
                 r.warnings.insert(0, floor_warning(floor_share))
             r.warnings[:0] = winding_warnings          # and its faces turned outward already
@@ -414,8 +426,10 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             r.scan_kept = mask_of(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
             return r
+    # the restart after a crop at the template's lid: the scan has no lid there to match it
+    lid_out = lid if scan_total is not None else None
     start = _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
-                      sigma2, pose_score, None, "", even, scan_weight)
+                      sigma2, pose_score, None, "", even, scan_weight, lid_out)
     first = start                          # the rigid stage's pose on the scan as given
     seen = []                              # a cut scan's poses a poor fit chooses among
     refit = ""                             # the distortion refit: "" not run, "kept", "dropped"
@@ -584,6 +598,8 @@ class _ScanPose:
     even: np.ndarray | None = None     # an unevenly dense scan's evener subset (core.scan_density;
                                        # then also the polish set), which its CPDs sample,
     weight: np.ndarray | None = None   # and its points' weights in the graph's scan -> template pairs
+    lid_out: np.ndarray | None = None  # the template's lid (ankle_cut.template_lid), left out of the
+                                       # data terms: the scan was cropped there
 
 
 def _match_cut(s: _ScanPose, poses: dict, Vn, Ln, names, nx, opts: Options, method: str, rng,
@@ -780,6 +796,8 @@ def _deformation(s: _ScanPose, Vn, Ln, F, up, opts: Options, method: str, one_si
     rng_surface, rng_affine, rng_fit = rngs
     M, Vw, Lw, Fw, Xw = working_frame(Vn, Ln, F, s.Xn, s.T, s.mirrored)
     fitted = None if s.cut is None else s.cut.template_kept     # template vertices in the data terms
+    if s.lid_out is not None:
+        fitted = ~s.lid_out if fitted is None else fitted & ~s.lid_out
     target = graph_fit[4] if graph_fit is not None else TargetSurface.build(
         Xw, s.FX, max_pull=opts.max_reverse_points, rng=rng_surface,
         normals=None if s.normals is None else s.normals @ s.T.R,

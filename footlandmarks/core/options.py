@@ -83,6 +83,9 @@ class Options:
                                       # lacks) are left out and the fit started again (ours)
     match_cut: bool = True            # a scan cut lower at the ankle than the template: its cap
                                       # and the template above the cut are left out (core.ankle_cut; ours)
+    template_lid: bool = True         # a template cut and capped at its ankle (a scan annotated as
+                                      # a template): a scan with more ankle is cropped at the lid,
+                                      # and the lid left out of the fit (core.ankle_cut.template_lid; ours)
     split_two_feet: bool = True       # a scan of two feet, apart or touching, is registered
                                       # on each and one foot kept (core.two_feet; ours;
                                       # False: feet apart are refused, touching ones warned)
@@ -142,7 +145,8 @@ class Options:
                        affine=False, cpd_sampling="uniform", snap_landmarks=False, robust=False,
                        even_density=False,
                        side="same", one_sided="off",
-                       crop_leg=False, match_cut=False, remove_floor=False, split_two_feet=False,
+                       crop_leg=False, match_cut=False, template_lid=False, remove_floor=False,
+                       split_two_feet=False,
                        skip_open_edge=False, cloud_border=False, gap_radius=None,
                        pick_by_bending=False, rim_band=None, max_bending=None, max_distortion=None,
                        refit_distorted=False, repose_bending=None,

@@ -26,6 +26,8 @@ CROP_MARGIN = 0.08                    # scan points this far (template lengths, 
 CROP_MIN_FRACTION = 0.02              # ... and are left out when at least this share of the scan
                                       # (footbench and the real scans: at most 0.4 %, all outliers)
 CROP_WARNING = "part of the scan lay above the template's top"
+LID_CROP_MARGIN = 0.01                # a template cut at its ankle (its flat lid): the scan is
+                                      # cropped this close above the lid (~2.6 mm)
 FLOOR_THICKNESS = 2.0                 # a floor: a plane's points within this many spacings,
 FLOOR_MARGIN = 4.0                    # farther than this from the foot's footprint,
 FLOOR_SHARE = 0.05                    # at least this share of the scan (clean scans: <= 0.5 %)
@@ -202,15 +204,15 @@ def _foot_sized_parts(X, one_sided):
     return P, labels, big
 
 
-def above_template(Vw, names, Lw, Xw):
-    """Which scan points lie more than CROP_MARGIN above the aligned template's top, when they
+def above_template(Vw, names, Lw, Xw, margin=CROP_MARGIN):
+    """Which scan points lie more than margin above the aligned template's top, when they
     are at least CROP_MIN_FRACTION of the scan (else None). Up is the template's foot frame
     (its landmarks: heel, toe 2, medial and lateral extremes, lower heel); a template without
     those landmarks is never cropped against."""
     if not all(n in names for n in FRAME_NEEDS):
         return None
     up = foot_frame(dict(zip(names, Lw)), Vw).up
-    above = Xw @ up > float(np.max(Vw @ up)) + CROP_MARGIN
+    above = Xw @ up > float(np.max(Vw @ up)) + margin
     return above if worth_cropping(above) else None
 
 

@@ -1,9 +1,12 @@
 """core.ankle_cut on its own: where a scan cut lower than the template ends, and its cap."""
 import numpy as np
 
-from footlandmarks.core.ankle_cut import CUT_BELOW, find_cut
+import pytest
+
+from footlandmarks.core.ankle_cut import CUT_BELOW, find_cut, template_lid
 from footlandmarks.core.geometry import normalizing_similarity
 from footlandmarks.core.measurements import foot_frame
+from footlandmarks.scan_defects import cut_ankle
 
 
 def _working(template_2k):
@@ -60,3 +63,27 @@ def test_a_template_without_its_foot_frame_landmarks_is_never_cut(template_2k):
     X = Vw[h <= h.min() + 0.5 * np.ptp(h)]
     keep = [i for i, n in enumerate(names) if n != "heel"]
     assert find_cut(Vw, [names[i] for i in keep], L[keep], X) is None
+
+
+def test_the_find_template_has_no_lid_of_its_own(template_2k, template_5k):
+    # its ankle is closed, rounded: a scan as tall is never cropped at it
+    for V, F, lm in (template_2k, template_5k):
+        names = list(lm)
+        L = np.array([lm[k] for k in names])
+        assert template_lid(V, F, names, L) is None
+        assert template_lid(V, None, names, L) is None          # bare points: normals estimated
+
+
+@pytest.mark.parametrize("faces", [True, False])
+def test_a_template_cut_and_capped_at_its_ankle_has_its_lid_found(template_2k, faces):
+    # a scan annotated as a template keeps its scanner's cut and lid (the in-store scans': 10 cm)
+    V, F, lm = template_2k
+    names = list(lm)
+    L = np.array([lm[k] for k in names])
+    P, FP = cut_ankle(V, F if faces else None, lm, lm, 0.10, cap=True)
+    n_foot = int(((V - V.min(axis=0)) @ np.array([0.0, 0.0, 1.0]) <= 0.10).sum())
+    lid = template_lid(P, FP, names, L)
+    assert lid is not None and len(lid) == len(P)
+    assert lid[n_foot:].mean() > 0.95 and lid[:n_foot].mean() < 0.02
+    opened, FO = cut_ankle(V, F if faces else None, lm, lm, 0.10, cap=False)
+    assert template_lid(opened, FO, names, L) is None           # an open rim is no lid

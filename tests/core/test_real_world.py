@@ -407,6 +407,30 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
     assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 5.0
 
 
+@pytest.mark.parametrize("cid", ["case_010", "case_011"])
+def test_a_template_cut_and_capped_at_its_ankle_is_cropped_at_its_lid(standard_dir, cid):
+    """A scan annotated as the template keeps its scanner's cut: case_006 cut and capped 10 cm
+    above its sole (its true landmarks as the annotation), onto whole feet that reach 15 cm.
+    Their ankle above the lid pulled the lid and the rim up (5.0 and 5.5 mm); now the scan
+    is cropped at the lid, which stays out of the fit (2.8 and 3.7 mm), with a warning that
+    says so, and neither the template's arrays nor the scan's change."""
+    t, t_truth = load_case(standard_dir, "case_006")
+    lm = t_truth["landmarks"]
+    V, F = cut_ankle(t.vertices, t.faces, lm, lm, 0.10, cap=True)
+    m, truth = load_case(standard_dir, cid)
+    V0, X0 = V.copy(), m.vertices.copy()
+    r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
+    err = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
+    assert err < 4.2
+    assert any("flat lid" in w for w in r.warnings)
+    assert np.array_equal(V, V0) and np.array_equal(m.vertices, X0)
+    assert r.deformed_vertices.shape == V.shape
+    plain = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces,
+                              template_lid=False)
+    assert not any("flat lid" in w for w in plain.warnings)
+    assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 1.5
+
+
 def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_dir):
     """case_009 cut and capped 8 cm above its sole (below the ankle bones), seed 1: every
     pose tried fits poorly (no pose shows its cap as a lid), and the one kept (the least bent
