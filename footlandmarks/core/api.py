@@ -295,6 +295,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
     V = validate.points(template_vertices, "template")
+    X_in, FX_in, F_in = X, FX, template_faces       # as given: a crop's restart may be compared with
     n_in = len(X)
     F = validate.faces(template_faces, len(V), "template")
     names, L = validate.landmarks(template_landmarks)
@@ -333,6 +334,9 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     # a template cut and capped at its ankle (a scan annotated as one): a scan with more ankle is
     # cropped at the lid, and the restart leaves the lid out of the fit
     lid = template_lid(Vn, F, names, Ln) if method == "graph" and opts.template_lid else None
+    # the restart after a crop: the scan has no lid there to match the template's (the crop at the
+    # lid is taken once, on the caller's scan: taken again from the restart's pose, it ate into the foot)
+    lid_out = lid if scan_total is not None else None
 
     t_rigid = time.perf_counter()          # "rigid": the pose, with a leg's search and the cut rounds
     report(0.0, "rigid alignment")
@@ -362,15 +366,18 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
         T, mirrored, margin, sigma2, candidates = one_sided_stage(Xn, Vn, opts, rng)
     else:
         poses = {}                     # each side's pose, for the ankle-cut check below
-        T, mirrored, margin, sigma2 = rigid_stage(Xn, Vn, opts, method, rng, polish, poses, even)
+        # the restart after a crop at the template's lid: the lid has nothing to match (a fit of the
+        # rigid stage with it went mirrored at 0.7x on a scan capped 2 cm higher, 165 mm off)
+        T, mirrored, margin, sigma2 = rigid_stage(Xn, Vn if lid_out is None else Vn[~lid_out], opts,
+                                                  method, rng, polish, poses, even)
     # how far the kept rigid pose is from the scan (trimmed symmetric distance; whole feet at
     # most 0.0198): past MISPOSED the result says the pose may be wrong
     pose_score = poses[mirrored][1] if not one_sided and poses.get(mirrored) else float("nan")
     M, Vw, Lw, Fw, Xw = working_frame(Vn, Ln, F, Xn, T, mirrored)
     if method == "graph" and opts.crop_leg and not one_sided and crop_rounds > 0:
-        # at the lid only from the pose of a restart or a first pose with little more ankle: a pose
-        # the scan's extra ankle pitched would crop the heel's top off with it
-        at_lid = lid is not None and scan_total is not None
+        # a template cut at its ankle is cropped against at its lid, once, from the first pose
+        # (docs/method-notes.md, "A template cut at its ankle")
+        at_lid = lid is not None and scan_total is None
         above = above_template(Vw, names, Lw, Xw, LID_CROP_MARGIN if at_lid else CROP_MARGIN)
         too_small = T.s <= scale_limits(opts, False)[0] * 1.01
         if ((above is not None or too_small) and scan_total is None and not seems_one_sided
@@ -387,10 +394,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             legged = above_with_leg(Xn, Vn, up, CROP_MARGIN,
                                     lambda A, B: rigid_stage(A, B, opts, method, rng, polish)[:2], rng)
             if worth_cropping(legged):
-                above = legged
-        if above is None and lid is not None and not at_lid:
-            above = above_template(Vw, names, Lw, Xw, LID_CROP_MARGIN)
-            at_lid = above is not None
+                above, at_lid = legged, False
         r = None
         if above is not None:
             # the rigid fit saw the leg too: start again on the foot (once more, from the
@@ -410,12 +414,22 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
                 # the crop cut the scan in two: that was no leg but the bridge between two
                 # touching feet; go on uncropped (predict_landmarks then cuts them apart)
                 r = None
+        if (r is not None and lid is not None and scan_total is None and opts.repose_bending is not None
+                and r.bending > opts.repose_bending):
+            # a crop at a lid that ended in a fit bending like a wrong pose: the crop came from a
+            # pose the scan's extra ankle turned, and the restart chose another side or scale
+            # (capped templates onto scans capped 2 cm higher: 5.7 -> 179 mm); the scan as given,
+            # uncropped, is fitted too, and the fit bending less kept
+            plain = _register(V, (names, L), X_in, F_in, FX_in, opts, method, progress, {}, 0,
+                              None, t_start)
+            if plain.bending < r.bending:
+                return plain
         if r is not None:
             if not any(w.startswith(CROP_WARNING) for w in r.warnings):     # the last crop says it
                 left = 1.0 - keep.sum() / total
                 r.warnings.insert(0, f"{CROP_WARNING} by more than {CROP_MARGIN:.0%} of the foot's "
                                      f"length ({100 * left:.0f}% of the scan: a leg the template "
-                                     "lacks?) and was left out" if not at_lid else
+                                     "lacks?) and was left out" if lid is None else
                                   f"{CROP_WARNING}, the flat lid of its cut at the ankle "
                                   f"({100 * left:.0f}% of the scan: more ankle than the template "
                                   "has) and was left out, and the lid was not fitted")
@@ -426,8 +440,6 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             r.scan_kept = mask_of(n_in, inner if r.scan_kept is None else inner[r.scan_kept])
             r.seconds = time.perf_counter() - t_start
             return r
-    # the restart after a crop at the template's lid: the scan has no lid there to match it
-    lid_out = lid if scan_total is not None else None
     start = _ScanPose(X, FX, X_all, FX_all, idx_all, scan_normals, Xn, polish, T, mirrored, margin,
                       sigma2, pose_score, None, "", even, scan_weight, lid_out)
     first = start                          # the rigid stage's pose on the scan as given
