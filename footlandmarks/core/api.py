@@ -13,7 +13,8 @@ the scan's frame. ``method="icp"`` / ``"cpd"`` run the paper's baselines
 through the same inputs and the same result type.
 
 Here: the order of the stages and what a scan's defects change in it (a leg cropped and
-the fit restarted, an ankle cut's rounds, a sole's poses); the stages themselves live in
+the fit restarted, or a scan cropped at a template's own lid, an ankle cut's rounds, a
+sole's poses); the stages themselves live in
 rigid_stage, graph_stage, pose_pick (soles), open_edge and scan_cleanup.
 """
 from __future__ import annotations
@@ -295,7 +296,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
     V = validate.points(template_vertices, "template")
-    X_in, FX_in, F_in = X, FX, template_faces       # as given: a crop's restart may be compared with
+    X_in, FX_in, F_in = X, FX, template_faces       # as given: a fit cropped at a lid may be
+                                                    # compared with the uncropped one
     n_in = len(X)
     F = validate.faces(template_faces, len(V), "template")
     names, L = validate.landmarks(template_landmarks)
@@ -419,7 +421,9 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             # a crop at a lid that ended in a fit bending like a wrong pose: the crop came from a
             # pose the scan's extra ankle turned, and the restart chose another side or scale
             # (capped templates onto scans capped 2 cm higher: 5.7 -> 179 mm); the scan as given,
-            # uncropped, is fitted too, and the fit bending less kept
+            # uncropped, is fitted too, and the fit bending less kept. Lid crops bend 0.11-0.2 on
+            # good fits too, so this runs on ~1 in 10 such scans and costs ~0.1 mm mean there
+            # (docs/method-notes.md)
             plain = _register(V, (names, L), X_in, F_in, FX_in, opts, method, progress, {}, 0,
                               None, t_start)
             if plain.bending < r.bending:

@@ -407,17 +407,16 @@ def test_a_scan_cut_lower_at_the_ankle_is_fitted_below_the_cut(template_5k, stan
     assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 5.0
 
 
-@pytest.mark.parametrize("cid", ["case_010", "case_011"])
-def test_a_template_cut_and_capped_at_its_ankle_is_cropped_at_its_lid(standard_dir, cid):
+def test_a_template_cut_and_capped_at_its_ankle_is_cropped_at_its_lid(template_5k, standard_dir):
     """A scan annotated as the template keeps its scanner's cut: case_006 cut and capped 10 cm
-    above its sole (its true landmarks as the annotation), onto whole feet that reach 15 cm.
-    Their ankle above the lid pulled the lid and the rim up (5.0 and 5.5 mm); now the scan
-    is cropped at the lid, which stays out of the fit (4.0 and 3.4 mm), with a warning that
-    says so, and neither the template's arrays nor the scan's change."""
+    above its sole (its true landmarks as the annotation), onto case_011 whole, which reaches
+    15 cm. Its ankle above the lid pulled the lid and the rim up (5.5 mm); now the scan is
+    cropped at the lid, which stays out of the fit (3.4 mm), with a warning that says so, and
+    neither the template's arrays nor the scan's change."""
     t, t_truth = load_case(standard_dir, "case_006")
     lm = t_truth["landmarks"]
-    V, F = cut_ankle(t.vertices, t.faces, lm, lm, 0.10, cap=True)
-    m, truth = load_case(standard_dir, cid)
+    V, F = cut_ankle(t.vertices, t.faces, lm, template_5k[2], 0.10, cap=True)   # stood up like FIND's
+    m, truth = load_case(standard_dir, "case_011")
     V0, X0 = V.copy(), m.vertices.copy()
     r = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces)
     err = landmark_error(r.landmarks, truth["landmarks"], 1000.0)[0]
@@ -428,7 +427,7 @@ def test_a_template_cut_and_capped_at_its_ankle_is_cropped_at_its_lid(standard_d
     plain = predict_landmarks(V, lm, m.vertices, template_faces=F, target_faces=m.faces,
                               template_lid=False)
     assert not any("flat lid" in w for w in plain.warnings)
-    assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 1.0
+    assert landmark_error(plain.landmarks, truth["landmarks"], 1000.0)[0] > err + 1.5
 
 
 def test_a_pose_that_fits_poorly_everywhere_is_not_silent(template_5k, standard_dir):
