@@ -79,10 +79,10 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 r = predict_landmarks(V, lm, X, template_faces=F, target_faces=FX,
                                       template_lid=setting == "on")
+                dt = time.perf_counter() - t0
                 err = landmark_error(r.landmarks, truth["landmarks"], mm)[0]
-                rows.setdefault(setting, {})[f"{c['id']}/{name}"] = (err, time.perf_counter() - t0)
-                print(f"{c['id']} {name} template_lid={setting} {err:.2f} mm "
-                      f"{time.perf_counter() - t0:.1f} s", flush=True)
+                rows.setdefault(setting, {})[f"{c['id']}/{name}"] = (err, dt)
+                print(f"{c['id']} {name} template_lid={setting} {err:.2f} mm {dt:.1f} s", flush=True)
     for setting, fits in rows.items():
         v = np.array(list(fits.values()))
         print(f"template_lid={setting}: {v[:, 0].mean():.2f} / {np.median(v[:, 0]):.2f} mm, max "

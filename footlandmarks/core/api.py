@@ -296,8 +296,7 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
     V = validate.points(template_vertices, "template")
-    X_in, FX_in, F_in = X, FX, template_faces       # as given: a fit cropped at a lid may be
-                                                    # compared with the uncropped one
+    X_in, FX_in = X, FX            # as given: a fit cropped at a lid may be compared with the uncropped one
     n_in = len(X)
     F = validate.faces(template_faces, len(V), "template")
     names, L = validate.landmarks(template_landmarks)
@@ -424,8 +423,8 @@ def _register(template_vertices, template_landmarks, X, template_faces, FX, opti
             # uncropped, is fitted too, and the fit bending less kept. Lid crops bend 0.11-0.2 on
             # good fits too, so this runs on ~1 in 10 such scans and costs ~0.1 mm mean there
             # (docs/method-notes.md)
-            plain = _register(V, (names, L), X_in, F_in, FX_in, opts, method, progress, {}, 0,
-                              None, t_start)
+            plain = _register(V, (names, L), X_in, template_faces, FX_in, opts, method, progress, {},
+                              0, None, t_start)
             if plain.bending < r.bending:
                 return plain
         if r is not None:
