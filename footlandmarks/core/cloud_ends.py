@@ -15,7 +15,9 @@ where ten or more of its wall's points have nothing ahead of them (whole ends mo
 up to 37 on a dense cloud with outliers; cut ends mostly 15-150) and half its points face across
 (whole ends 0.02-0.50, 2 cm off the toes 0.33-0.87), in the band behind its extreme along the
 axis or along the plane those points fix (the template's axis leans off a section square to the
-foot; whole ends with ten such points read at most 0.46 either way). No whole cloud of either
+foot; whole ends with ten such points read at most 0.46 either way). A random cloud's normals
+can scatter enough to hide a wall: there an end whose last band spans across the foot like a
+section does (_section_span; on smooth clouds only; "A section's span"). No whole cloud of either
 suite reads as cut.
 """
 from __future__ import annotations
@@ -41,6 +43,12 @@ PLANE_TILT = 0.87     # a plane fitted further than 30 degrees from square to th
 RING_BAND = 1.5       # spacings: the points this close to the cut's plane (or past it) are its ring,
 RING_COS = 0.8        # where not facing along the axis (a whole toe's tip just behind the plane),
 AHEAD_M = 0.5         # or with no neighbour this far beyond them across the plane (spacings)
+SECTION_SPAN = 0.4    # an end whose band spreads across its plane this share of the cloud's width
+                      # is a section, wall or not (3 cm off the toes of random clouds 0.41-0.57;
+                      # whole ends with MIN_RING or more seeds at most 0.33) ...
+SPAN_TILT = 0.93      # ... where its plane is within 21 degrees of square to the axis ...
+SPAN_ROUGH = 0.4      # ... and the cloud this smooth (_roughness: clean clouds 0.20-0.24, 3 mm of
+                      # noise on a 26 cm foot 0.60-0.64)
 
 
 def _surface(points, neighbours):
@@ -84,6 +92,7 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
     across = np.abs(normals @ axis) < WALL_COS
     ring = np.zeros(len(points), bool)
     ends = []
+    rough = None
     for sign, (_, wall, top) in end_walls(points, normals, neighbours, spacing, axis, surface).items():
         hs = sign * h
         cand = np.flatnonzero(surface & across & (hs > top - RING_DEPTH * spacing))
@@ -93,16 +102,28 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
         r = points[neighbours[cand, 1:]] - points[cand, None, :]
         ahead = np.einsum("ikj,ij->ik", r, u) > AHEAD_COS * np.linalg.norm(r, axis=2)
         last = cand[~ahead.any(axis=1)]
-        if len(last) < MIN_SEEDS:
+        if len(last) < MIN_RING:
             continue
         # the points ahead-free are some of the ring (a jagged ring's points have a neighbour a
         # little ahead) and a few inner points of a random cloud's sparser patches; the cut is a
         # plane, which the ring's fix, and the ring is the wall along it. An end whose band
         # across the axis is not half wall may still be one along that plane
-        c, m = _cut_plane(points, last, spacing, sign * axis)
+        c, m, own = _cut_plane(points, last, spacing, sign * axis)
         g = (points - c) @ m
-        if wall < WALL_SHARE and _plane_wall_share(g, across, surface, spacing) < WALL_SHARE:
-            continue
+        walled = len(last) >= MIN_SEEDS and (
+            wall >= WALL_SHARE or _plane_wall_share(g, across, surface, spacing) >= WALL_SHARE)
+        if not walled:
+            # a random cloud's normals scatter, so its wall can read as round; but a round end's
+            # last few spacings are one toe's or the heel's cap, and a section spans the foot.
+            # Only where the seeds can fix a plane: a section near square to the axis, on a
+            # smooth cloud (a noisy one's seeds are its noise, their plane tilts at random, and
+            # a band along a tilted plane spans a round end too)
+            if not own or m @ (sign * axis) < SPAN_TILT or _section_span(
+                    points, g, m, surface, spacing, axis) < SECTION_SPAN:
+                continue
+            rough = _roughness(points, normals, neighbours, spacing) if rough is None else rough
+            if rough > SPAN_ROUGH:
+                continue
         on = np.flatnonzero(surface & (g > -RING_BAND * spacing))
         # the wall along the plane, and where the cut passes through a toe's round tip (facing
         # along the axis) the points with nothing beyond them (a whole tip just behind the
@@ -114,9 +135,10 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
 
 
 def _cut_plane(points, last, spacing, end):
-    """(a point on, the unit normal towards the end of) the plane a cut's ring points fix: fitted
-    twice, the second time on those within RING_BAND spacings of the first; square to the axis
-    (end: the axis, signed towards the end) where fewer than MIN_RING or tilted past PLANE_TILT."""
+    """(a point on, the unit normal towards the end of, whether the points fixed it) the plane a
+    cut's ring points fix: fitted twice, the second time on those within RING_BAND spacings of
+    the first; square to the axis (end: the axis, signed towards the end) where fewer than
+    MIN_RING or tilted past PLANE_TILT."""
     m = end
     for _ in range(2):
         c = points[last].mean(axis=0)
@@ -125,7 +147,34 @@ def _cut_plane(points, last, spacing, end):
             w = w if w @ end > 0 else -w
             m = w if w @ end >= PLANE_TILT else end
         last = last[(points[last] - c) @ m > -RING_BAND * spacing]
-    return c, m
+    return c, m, m is not end
+
+
+def _roughness(points, normals, neighbours, spacing):
+    """The median distance of a point's neighbours from its tangent plane, in spacings."""
+    d = np.einsum("ikj,ij->ik", points[neighbours[:, 1:]] - points[:, None, :], normals)
+    return float(np.median(np.abs(d))) / spacing
+
+
+def _section_span(points, g, m, surface, spacing, axis):
+    """How far the surface points within BAND spacings behind the end's extreme along the
+    ring's plane (normal m; g: each point's height along it) spread across that plane, over
+    the whole cloud's width across the axis (each their longest extent)."""
+    gs = g[surface]
+    if len(gs) < MIN_BAND:
+        return 0.0
+    top = np.partition(gs, len(gs) - MIN_BAND)[len(gs) - MIN_BAND]
+    band = surface & (g > top - BAND * spacing)
+    if band.sum() < MIN_BAND:
+        return 0.0
+    return _longest_extent(points[band], m) / _longest_extent(points[surface], axis)
+
+
+def _longest_extent(P, normal):
+    """P's extent along its principal direction square to the unit vector normal."""
+    Q = P - P.mean(axis=0)
+    Q = Q - np.outer(Q @ normal, normal)
+    return float(np.ptp(Q @ np.linalg.svd(Q, full_matrices=False)[2][0]))
 
 
 def _plane_wall_share(g, across, surface, spacing):

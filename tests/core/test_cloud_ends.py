@@ -7,7 +7,7 @@ from footlandmarks.core import predict_landmarks
 from footlandmarks.core.cloud_ends import cut_ends
 from footlandmarks.core.correspondences import TargetSurface
 from footlandmarks.core.landmarks import landmark_error
-from footlandmarks.scan_defects import cut_end
+from footlandmarks.scan_defects import add_noise, cut_end
 from tests.conftest import load_case
 
 
@@ -92,3 +92,33 @@ def test_a_random_cloud_cut_aslant_to_the_template_s_axis_is_found(template_5k, 
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0 if truth["units"] == "m" else 1.0)
     assert not r.landmark_in_scan["big_toe_tip"]
     assert err < 4.5 and per["big_toe_tip"] < 10.0
+
+
+def test_a_random_cloud_whose_cut_reads_as_round_is_found_by_its_span(template_5k, standard_dir):
+    """case_016's random-sampled cloud 3 cm off the toes: its normals scatter so that the
+    toe end's band faced across the axis at 0.26 (0.47 along the ring's plane), under the half
+    a wall needs, and the cut was missed: 8.37 mm, the big toe's tip 26.2. The band spans 0.47 of
+    the cloud's width across its plane (a round end's cap at most 0.33): a section, found;
+    3.53 mm, the tip 7.9 and flagged."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_016")
+    assert m.faces is None
+    X, _ = cut_end(m.vertices, None, truth["landmarks"], lm, 0.03, "toes")
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0 if truth["units"] == "m" else 1.0)
+    assert not r.landmark_in_scan["big_toe_tip"]
+    assert err < 4.5 and per["big_toe_tip"] < 12.0
+
+
+def test_a_noisy_whole_cloud_is_not_read_as_cut_by_its_span(template_5k, standard_dir):
+    """case_004's vertices with 3 mm of noise: the noise leaves points with nothing ahead at both
+    ends, their plane tilts at random, and a band along a tilted plane spans a round end too
+    (0.75 of the width). Read as cut there, the template's heel was left out and the fit went
+    5.06 mm off; the span is only trusted on a smooth cloud: 2.74 mm, as before it."""
+    V, F, lm = template_5k
+    m, truth = load_case(standard_dir, "case_004")
+    X = add_noise(m.vertices, 0.003)
+    r = predict_landmarks(V, lm, X, template_faces=F)
+    err, _ = landmark_error(r.landmarks, truth["landmarks"], 1000.0 if truth["units"] == "m" else 1.0)
+    assert err < 3.5
+    assert all(r.landmark_in_scan.values())
