@@ -78,36 +78,27 @@ def test_a_cloud_cut_short_at_one_end_keeps_the_template_s_length_there(template
     assert not r.landmark_in_scan[landmark]
 
 
-def test_a_random_cloud_cut_aslant_to_the_template_s_axis_is_found(template_5k, standard_dir):
-    """case_037's random-sampled cloud 3 cm off the toes: the template's principal axis at the
-    rigid pose leans 12-22 degrees off the section, so the end's band across that axis held
-    too little of the wall (0.45 facing across) and the cut was missed: the template's toes
-    pulled onto the last ring, 7.17 mm, the big toe's tip 31.7. Along the ring's own plane the
-    band is wall: found, 3.18 mm, the tip 4.8 and flagged."""
+@pytest.mark.parametrize("case, tip", [("case_037", 10.0), ("case_016", 12.0)])
+def test_a_random_cloud_cut_short_at_the_toes_is_found(template_5k, standard_dir, case, tip):
+    """Random-sampled clouds 3 cm off the toes whose wall did not read as one.
+
+    case_037: the template's principal axis at the rigid pose leans 12-22 degrees off the
+    section, so the end's band across that axis held too little of the wall (0.45 facing across)
+    and the cut was missed: the template's toes pulled onto the last ring, 7.17 mm, the big toe's
+    tip 31.7. Along the ring's own plane the band is wall: found, 3.18 mm, the tip 4.8, flagged.
+
+    case_016: its normals scatter so that the band faced across the axis at 0.26 (0.47 along the
+    ring's plane), under the half a wall needs: missed, 8.37 mm, the tip 26.2. The band spans 0.47
+    of the cloud's width across its plane (a round end's cap at most 0.33): a section, found;
+    3.53 mm, the tip 7.9, flagged."""
     V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_037")
+    m, truth = load_case(standard_dir, case)
     assert m.faces is None
     X, _ = cut_end(m.vertices, None, truth["landmarks"], lm, 0.03, "toes")
     r = predict_landmarks(V, lm, X, template_faces=F)
     err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0 if truth["units"] == "m" else 1.0)
     assert not r.landmark_in_scan["big_toe_tip"]
-    assert err < 4.5 and per["big_toe_tip"] < 10.0
-
-
-def test_a_random_cloud_whose_cut_reads_as_round_is_found_by_its_span(template_5k, standard_dir):
-    """case_016's random-sampled cloud 3 cm off the toes: its normals scatter so that the
-    toe end's band faced across the axis at 0.26 (0.47 along the ring's plane), under the half
-    a wall needs, and the cut was missed: 8.37 mm, the big toe's tip 26.2. The band spans 0.47 of
-    the cloud's width across its plane (a round end's cap at most 0.33): a section, found;
-    3.53 mm, the tip 7.9 and flagged."""
-    V, F, lm = template_5k
-    m, truth = load_case(standard_dir, "case_016")
-    assert m.faces is None
-    X, _ = cut_end(m.vertices, None, truth["landmarks"], lm, 0.03, "toes")
-    r = predict_landmarks(V, lm, X, template_faces=F)
-    err, per = landmark_error(r.landmarks, truth["landmarks"], 1000.0 if truth["units"] == "m" else 1.0)
-    assert not r.landmark_in_scan["big_toe_tip"]
-    assert err < 4.5 and per["big_toe_tip"] < 12.0
+    assert err < 4.5 and per["big_toe_tip"] < tip
 
 
 def test_a_noisy_whole_cloud_is_not_read_as_cut_by_its_span(template_5k, standard_dir):
