@@ -89,7 +89,7 @@ def test_a_random_cloud_cut_short_at_the_toes_is_found(template_5k, standard_dir
 
     case_016: its normals scatter so that the band faced across the axis at 0.26 (0.47 along the
     ring's plane), under the half a wall needs: missed, 8.37 mm, the tip 26.2. The band spans 0.47
-    of the cloud's width across its plane (a round end's cap at most 0.33): a section, found;
+    of the cloud's width across its plane (a round end's cap at most 0.32): a section, found;
     3.53 mm, the tip 7.9, flagged."""
     V, F, lm = template_5k
     m, truth = load_case(standard_dir, case)
