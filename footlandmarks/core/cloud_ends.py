@@ -110,8 +110,8 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
         # across the axis is not half wall may still be one along that plane
         c, m, own = _cut_plane(points, last, spacing, sign * axis)
         g = (points - c) @ m
-        walled = len(last) >= MIN_SEEDS and (
-            wall >= WALL_SHARE or _plane_wall_share(g, across, surface, spacing) >= WALL_SHARE)
+        band = _plane_band(g, surface, spacing)
+        walled = len(last) >= MIN_SEEDS and (wall >= WALL_SHARE or _plane_wall_share(band, across) >= WALL_SHARE)
         if not walled:
             # a random cloud's normals scatter, so its wall can read as round; but a round end's
             # last few spacings are one toe's or the heel's cap, and a section spans the foot.
@@ -119,7 +119,7 @@ def cut_ends(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, sp
             # smooth cloud (a noisy one's seeds are its noise, their plane tilts at random, and
             # a band along a tilted plane spans a round end too)
             if not own or m @ (sign * axis) < SPAN_TILT or _section_span(
-                    points, g, m, surface, spacing, axis) < SECTION_SPAN:
+                    points, band, m, surface, axis) < SECTION_SPAN:
                 continue
             rough = _roughness(points, normals, neighbours, spacing) if rough is None else rough
             if rough > SPAN_ROUGH:
@@ -156,16 +156,22 @@ def _roughness(points, normals, neighbours, spacing):
     return float(np.median(np.abs(d))) / spacing
 
 
-def _section_span(points, g, m, surface, spacing, axis):
-    """How far the surface points within BAND spacings behind the end's extreme along the
-    ring's plane (normal m; g: each point's height along it) spread across that plane, over
-    the whole cloud's width across the axis (each their longest extent)."""
+def _plane_band(g, surface, spacing):
+    """The surface points within BAND spacings behind the end's extreme along the ring's plane
+    (g: each point's height along the plane's normal; the extreme its MIN_BAND-th highest), or
+    None where fewer than MIN_BAND."""
     gs = g[surface]
     if len(gs) < MIN_BAND:
-        return 0.0
+        return None
     top = np.partition(gs, len(gs) - MIN_BAND)[len(gs) - MIN_BAND]
     band = surface & (g > top - BAND * spacing)
-    if band.sum() < MIN_BAND:
+    return band if band.sum() >= MIN_BAND else None
+
+
+def _section_span(points, band, m, surface, axis):
+    """How far the end's band along the ring's plane (_plane_band; normal m) spreads across that
+    plane, over the whole cloud's width across the axis (each their longest extent)."""
+    if band is None:
         return 0.0
     return _longest_extent(points[band], m) / _longest_extent(points[surface], axis)
 
@@ -177,16 +183,10 @@ def _longest_extent(P, normal):
     return float(np.ptp(Q @ np.linalg.svd(Q, full_matrices=False)[2][0]))
 
 
-def _plane_wall_share(g, across, surface, spacing):
-    """The share of the surface points within BAND spacings behind the end's extreme along the
-    ring's plane (g: each point's height along the plane's normal) that face across the axis.
-    The template's axis at the rigid pose leans 12-22 degrees off a section square to the foot,
-    so the band along the axis can hold one corner of the ring and the round surface behind it
-    (3 cm off the toes of 20 random clouds: 0.17-0.45 in the 8 missed); along the plane it holds
+def _plane_wall_share(band, across):
+    """The share of the end's band along the ring's plane (_plane_band) that faces across the
+    axis. The template's axis at the rigid pose leans 12-22 degrees off a section square to the
+    foot, so the band along the axis can hold one corner of the ring and the round surface behind
+    it (3 cm off the toes of 20 random clouds: 0.17-0.45 in the 8 missed); along the plane it holds
     the wall (docs/method-notes.md, "An end that is a wall")."""
-    gs = g[surface]
-    if len(gs) < MIN_BAND:
-        return 0.0
-    top = np.partition(gs, len(gs) - MIN_BAND)[len(gs) - MIN_BAND]
-    band = surface & (g > top - BAND * spacing)
-    return float(across[band].mean()) if band.sum() >= MIN_BAND else 0.0
+    return 0.0 if band is None else float(across[band].mean())
